@@ -1,0 +1,42 @@
+"""Process-wide helpers: seeding, devices, dtype names."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import torch
+
+
+def seed_everything(seed: int) -> torch.Generator:
+    """Seed Python, NumPy and torch; return a CPU `torch.Generator` seeded the same way."""
+    random.seed(seed)
+    np.random.seed(seed % (2**32))  # noqa: NPY002 (libraries that use the global state)
+    torch.manual_seed(seed)
+    return torch.Generator().manual_seed(seed)
+
+
+def make_generator(seed: int, device: str | torch.device = "cpu") -> torch.Generator:
+    """A fresh `torch.Generator` on `device` seeded with `seed`."""
+    return torch.Generator(device=device).manual_seed(int(seed))
+
+
+def resolve_device(name: str) -> torch.device:
+    """`auto` picks CUDA when available; anything else must name a usable device."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={name!r} was requested but CUDA is not available here")
+    return device
+
+
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+def resolve_dtype(name: str) -> torch.dtype:
+    """Map a config string to a torch floating dtype."""
+    try:
+        return _DTYPES[name]
+    except KeyError:
+        raise ValueError(f"unknown dtype {name!r}; choose one of {sorted(_DTYPES)}") from None
