@@ -1,0 +1,1 @@
+"""Networks: conditional generators g(z, condition), controllers pi(image), discriminators."""

@@ -1,0 +1,54 @@
+"""Conditional generators g(z, condition) -> image [B, 1, H, W] in [-1, 1]."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+
+class MLPGenerator(nn.Module):
+    """MLP cGAN generator: cat(z, condition * condition_scale) -> ReLU MLP -> Tanh -> image.
+
+    `condition_scale` (a constant per-feature factor, default 1) lets a model trained in other
+    units (e.g. the authors' centimetres and degrees) take SI conditions; the bound engine sees
+    it as a multiplication by a constant. Layers live in `self.model` (keys `model.0`, ...).
+    """
+
+    def __init__(
+        self,
+        latent_dim: int,
+        condition_dim: int,
+        image_shape: Sequence[int],
+        hidden: Sequence[int] = (256, 256, 256, 256),
+        condition_scale: Sequence[float] | None = None,
+    ) -> None:
+        super().__init__()
+        self.latent_dim = int(latent_dim)
+        self.condition_dim = int(condition_dim)
+        self.image_shape = tuple(int(x) for x in image_shape)
+        out_dim = 1
+        for x in self.image_shape:
+            out_dim *= x
+        layers: list[nn.Module] = []
+        width = self.latent_dim + self.condition_dim
+        for h in hidden:
+            layers += [nn.Linear(width, int(h)), nn.ReLU()]
+            width = int(h)
+        layers += [nn.Linear(width, out_dim), nn.Tanh()]
+        self.model = nn.Sequential(*layers)
+        scale = (
+            torch.ones(self.condition_dim)
+            if condition_scale is None
+            else torch.tensor([float(x) for x in condition_scale])
+        )
+        if scale.shape != (self.condition_dim,):
+            raise ValueError(
+                f"condition_scale has {scale.numel()} entries, expected {self.condition_dim}"
+            )
+        self.register_buffer("condition_scale", scale)
+
+    def forward(self, z: Tensor, condition: Tensor) -> Tensor:
+        x = torch.cat([z, condition * self.condition_scale], dim=1)
+        return self.model(x).view(-1, *self.image_shape)
