@@ -21,7 +21,7 @@ from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from spvt_rl.dynamics.base import Dynamics
 
@@ -151,3 +151,12 @@ class Task(ABC):
     def make_camera(self, **kwargs) -> Camera:
         """The true camera of this task (MuJoCo stand-in); tasks without one raise."""
         raise NotImplementedError(f"task {self.name!r} has no built-in camera")
+
+    # ---- released models (tasks built on someone else's generator/anchor) --------------------
+    def pretrained_generator(self) -> nn.Module | None:
+        """A generator that ships with the task (e.g. the authors' CARLA cGAN), else None."""
+        return None
+
+    def pretrained_anchor(self) -> nn.Module | None:
+        """An anchor controller that ships with the task, else None (it is then pretrained)."""
+        return None
