@@ -8,6 +8,7 @@ defaults:
   - bounds: crown
   - trainer: supervised
   - logger: csv
+  - curriculum: "on"   # SPVT horizon curriculum (curriculum=off: final K throughout)
   - task: lane        # after the groups a task may override (drone: generator=cnn, trainer=ppo)
   - preset: quick
 
@@ -26,3 +27,34 @@ hydra:
     config:
       override_dirname:
         exclude_keys: [task.reference_dir, verify.initial_states, home]
+
+# ---- SPVT training (python -m spvt_rl.train); sizes are set by the presets ----------------------
+train:
+  epochs: 100              # supervised SPVT epochs (paper: 100)
+  batch_size: 256          # supervised batch L (paper: 256)
+  batches_per_epoch: null  # null: |S_0| // batch_size
+  total_steps: 100000      # PPO + safety: environment steps (paper: 100k)
+  frames_per_batch: 1000   # PPO: steps per update (paper: 1000)
+  ppo_epochs: 20           # PPO: epochs per update (paper: 20)
+  minibatch_size: 128      # PPO: minibatch (paper: 128)
+  safety_batch_size: 32    # PPO: initial states per safety-loss minibatch (paper: 32)
+  resume: false            # true: continue this config's checkpoint; or a checkpoint path
+  spv: true                # after training, SPV of anchor and trained controller (same states)
+  spv_seed: 2024           # SPV initial states: own seeded stream, disjoint from training states
+loss:
+  bounds: crown-ibp        # bound method inside the safety loss: ibp | crown-ibp | crown
+  lambda_perf: 0.25        # lambda_1 (paper: 0.25)
+  lambda_safety: 1.0       # lambda_2 (paper: 1.0)
+  perf_target: expert      # imitation target: expert (task.expert_output) | anchor
+adaptive:
+  enabled: true            # false: plain uniform batches from S_0 (the ablation without ATD)
+  s0_size: 30000           # |S_0| (paper: 30,000 training states)
+  capacity: 4000           # |S_A| (paper: 4000)
+  alpha: 1.0               # E-S weight w = exp(alpha * eta)
+  p: 0.5                   # initial share of S_A in a batch (paper: 0.5)
+  p_step: 0.05             # per-epoch move of p (paper: 0.05)
+  p_min: 0.0
+  p_max: 0.9
+  perf_target: 2.0         # p rule target: imitation MSE above perf_target x the anchor's -> p down
+  warmup_epochs: 1         # epochs that only fill S_A (batches all from S_0)
+  hard_fraction: 0.1       # m: share of each batch's S_0 states offered to S_A
