@@ -7,6 +7,7 @@ a resumed run is at the same curriculum position as the run it continues.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -44,7 +45,7 @@ class Curriculum:
             stages = tuple((int(e), int(k)) for e, k in self.schedule)
             if not stages or stages[0][0] != 0:
                 raise ValueError(f"curriculum schedule must start at epoch 0: {stages}")
-            for (e0, k0), (e1, k1) in zip(stages, stages[1:]):
+            for (e0, k0), (e1, k1) in itertools.pairwise(stages):
                 if not (e1 > e0 and k1 > k0):
                     raise ValueError(f"curriculum schedule must increase in epoch and K: {stages}")
             if stages[0][1] < 2:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 
 from spvt_rl.config import compose
@@ -13,7 +15,7 @@ def test_paper_curriculum_goes_from_4_to_10_and_then_holds():
     ks = [cur.k_at(e) for e in range(100)]
     assert ks[0] == 4 and ks[-1] == 10
     assert sorted(set(ks)) == list(range(4, 11))
-    assert all(b >= a for a, b in zip(ks, ks[1:]))  # never decreases
+    assert all(b >= a for a, b in itertools.pairwise(ks))  # never decreases
     assert all(k == 10 for k in ks[50:])  # final horizon from the end of the ramp on
 
 
