@@ -1,1 +1,2 @@
+# TorchRL CSVLogger: <run dir>/logs/<experiment>/scalars/<name>.csv
 backend: csv

@@ -1,1 +1,2 @@
+# TorchRL TensorboardLogger: event files under <run dir>/tb (needs the tensorboard package)
 backend: tensorboard

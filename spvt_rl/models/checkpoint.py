@@ -15,6 +15,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from spvt_rl.models.cnn_generator import CNNGenerator
 from spvt_rl.models.controller import MLPController
 from spvt_rl.models.generator import MLPGenerator
 
@@ -22,6 +23,7 @@ FORMAT = "spvt-rl/1"
 
 _BUILDERS: dict[str, Callable[..., nn.Module]] = {
     "mlp_generator": MLPGenerator,
+    "cnn_generator": CNNGenerator,
     "mlp_controller": MLPController,
 }
 

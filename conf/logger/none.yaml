@@ -1,0 +1,2 @@
+# No logging (results files are still written)
+backend: none
