@@ -58,3 +58,21 @@ adaptive:
   perf_target: 2.0         # p rule target: imitation MSE above perf_target x the anchor's -> p down
   warmup_epochs: 1         # epochs that only fill S_A (batches all from S_0)
   hard_fraction: 0.1       # m: share of each batch's S_0 states offered to S_A
+# ---- SPV verification (python -m spvt_rl.verify; also run_spv after training) --------------------
+verify:
+  n: 2000                  # i.i.d. initial states (paper: 2000)
+  k_max: ${oc.select:task.verify.k_max,50}   # horizon K (carla_ref: 50)
+  delta: 0.05              # confidence 1 - delta of the lower bounds
+  initial_states: null     # .pt tensor [N, state_dim] in the task's user units (else sampled)
+  controllers: []          # [anchor, name=path, path]; empty: the task's anchor
+  image_eps: 0.0           # Assumption 1's L-inf epsilon: a number, or auto (assumption1.json)
+  dtype: float64           # verification arithmetic
+  chunk_size: 1000         # initial states per reach/falsify batch
+  seed: ${seed}
+  progress: true
+  falsify:
+    enabled: true
+    samples: 8             # random latent sequences per state (half of them box corners)
+    pgd_steps: 8           # signed-gradient refinements of the worst sequence
+    step_size: 0.25        # per step, as a fraction of the latent bound
+    search_dtype: float32  # witnesses are replayed in verify.dtype before they count

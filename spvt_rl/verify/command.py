@@ -1,0 +1,385 @@
+"""`python -m spvt_rl.verify`: semi-probabilistic verification of one or more controllers.
+
+`run(cfg, out_dir)` is the Hydra command; `run_spv(...)` is the library function behind it (the
+training command calls it too, to compare the anchor with the trained controller on the same
+states). Steps per controller: K-step reachability of every initial state (chunks, tqdm),
+falsification of every state, the soundness cross-check, then the report files.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import math
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig
+from torch import Tensor, nn
+from tqdm.auto import tqdm
+
+from spvt_rl.config import to_container
+from spvt_rl.runtime import make_generator, resolve_device, resolve_dtype
+from spvt_rl.tasks import make_task
+from spvt_rl.tasks.base import Task
+from spvt_rl.verify.falsify import SoundnessError, check_disjoint, falsify
+from spvt_rl.verify.reach import normalise_method, reach
+from spvt_rl.verify.report import ControllerSPV, write_spv_report
+
+log = logging.getLogger(__name__)
+
+ANCHOR = "anchor"
+ASSUMPTION1_FILE = "assumption1.json"
+
+
+# ---- models --------------------------------------------------------------------------------------
+def load_models(cfg: DictConfig, task: Task, need_anchor: bool = True):
+    """(generator, anchor) for the task: its released models when it ships them
+    (`task.pretrained_*`), otherwise the cached pipeline stages (fit_generator / pretrain)."""
+    generator = task.pretrained_generator()
+    if generator is None:
+        generator = _stage_function("spvt_rl.fit_generator", "ensure_generator")(cfg)
+    anchor = None
+    if need_anchor:
+        anchor = task.pretrained_anchor()
+        if anchor is None:
+            anchor = _stage_function("spvt_rl.pretrain", "ensure_anchor")(cfg)
+    return generator, anchor
+
+
+def _stage_function(module_name: str, function: str):
+    import importlib
+
+    try:
+        module = importlib.import_module(module_name)
+        return getattr(module, function)
+    except (ImportError, AttributeError) as err:
+        raise RuntimeError(
+            f"this task has no released models and {module_name}.{function} is not available "
+            f"yet ({err}); pass a task that ships its models (e.g. task=carla_ref)"
+        ) from err
+
+
+def generator_artifact_dir(task: Task, generator: nn.Module) -> Path | None:
+    """Where the generator came from: `generator.artifact_dir` if the stage set it, else the
+    task's reference folder."""
+    for candidate in (
+        getattr(generator, "artifact_dir", None),
+        getattr(task, "reference_dir", None),
+    ):
+        if candidate is not None:
+            return Path(candidate)
+    return None
+
+
+def resolve_image_eps(value: Any, task: Task, generator: nn.Module) -> float:
+    """A number, or `auto`: `epsilon_linf` from assumption1.json next to the generator."""
+    if isinstance(value, str) and value.strip().lower() == "auto":
+        folder = generator_artifact_dir(task, generator)
+        path = None if folder is None else folder / ASSUMPTION1_FILE
+        if path is None or not path.is_file():
+            raise FileNotFoundError(
+                f"verify.image_eps=auto needs {ASSUMPTION1_FILE} (key epsilon_linf) next to the "
+                f"generator ({path or 'generator location unknown'}); run the Assumption-1 "
+                "stage first or pass a number"
+            )
+        data = json.loads(path.read_text())
+        if "epsilon_linf" not in data:
+            raise ValueError(f"{path} has no key 'epsilon_linf'")
+        value = data["epsilon_linf"]
+    try:
+        eps = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"verify.image_eps must be a number or 'auto', got {value!r}") from None
+    if not math.isfinite(eps) or eps < 0:
+        raise ValueError(f"verify.image_eps must be a finite number >= 0, got {eps}")
+    return eps
+
+
+def _fallback_arch(cfg: DictConfig, task: Task) -> dict | None:
+    arch = getattr(task, "anchor_architecture", None)
+    if callable(arch):
+        return arch()
+    ctrl = to_container(cfg.get("controller")) or {}
+    if ctrl.get("kind") == "mlp":
+        params = {k: v for k, v in ctrl.items() if k in ("hidden", "batchnorm")}
+        return {
+            "kind": "mlp_controller",
+            "image_shape": list(task.image_shape),
+            "action_dim": task.action_dim,
+            **params,
+        }
+    return None
+
+
+def parse_controller_specs(specs: Sequence[str] | None) -> list[tuple[str, str | None]]:
+    """`[anchor, name=path, path]` -> [(name, path or None for the task's anchor)]."""
+    specs = list(specs or [])
+    if not specs:
+        return [(ANCHOR, None)]
+    out: list[tuple[str, str | None]] = []
+    for spec in specs:
+        spec = str(spec).strip()
+        if spec == ANCHOR:
+            out.append((ANCHOR, None))
+        elif "=" in spec:
+            name, path = (p.strip() for p in spec.split("=", 1))
+            if not name or not path:
+                raise ValueError(f"verify.controllers entry {spec!r}: expected name=path")
+            out.append((name, path))
+        else:
+            out.append((Path(spec).stem, spec))
+    names = [n for n, _ in out]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise ValueError(f"verify.controllers: duplicate controller names {dupes}; use name=path")
+    return out
+
+
+def load_controllers(
+    cfg: DictConfig, task: Task, specs: Sequence[str] | None, anchor: nn.Module | None
+) -> dict[str, nn.Module]:
+    from spvt_rl.models.checkpoint import load_module
+
+    out: dict[str, nn.Module] = {}
+    for name, path in parse_controller_specs(specs):
+        if path is None:
+            if anchor is None:
+                raise ValueError("the task's anchor controller was requested but not loaded")
+            out[name] = anchor
+        else:
+            out[name] = load_module(path, fallback_arch=_fallback_arch(cfg, task))
+    return out
+
+
+# ---- initial states ------------------------------------------------------------------------------
+def load_initial_states(path: str | Path, task: Task) -> Tensor:
+    """A `.pt` tensor [N, state_dim] in the task's user units -> SI states."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"verify.initial_states: file not found: {path}")
+    states = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(states, Tensor) or states.ndim != 2 or states.shape[1] != task.state_dim:
+        raise ValueError(
+            f"verify.initial_states {path} must hold a tensor [N, {task.state_dim}] "
+            f"({', '.join(task.state_names)}) in the task's units"
+        )
+    if not states.is_floating_point() or not torch.isfinite(states).all():
+        raise ValueError(f"verify.initial_states {path} must be finite floating-point values")
+    return task.from_user_units(states)
+
+
+# ---- the library function ----------------------------------------------------------------------
+def _prepare(module: nn.Module, dtype: torch.dtype, device: torch.device) -> nn.Module:
+    return copy.deepcopy(module).to(device=device, dtype=dtype).eval().requires_grad_(False)
+
+
+def _chunks(n: int, size: int) -> list[slice]:
+    size = max(int(size), 1)
+    return [slice(i, min(i + size, n)) for i in range(0, n, size)]
+
+
+def verify_controller(
+    generator: nn.Module,
+    controller: nn.Module,
+    task: Task,
+    states: Tensor,
+    K: int,
+    method: str,
+    *,
+    image_eps: float = 0.0,
+    chunk_size: int = 500,
+    bound_options: Mapping[str, Any] | None = None,
+    progress: bool = True,
+    desc: str = "reach",
+) -> np.ndarray:
+    """Verified-step counts [N] for point initial states (models already in dtype/device)."""
+    chunks = _chunks(states.shape[0], chunk_size)
+    steps = []
+    with tqdm(total=len(chunks) * K, desc=desc, unit="step", disable=not progress) as bar:
+        for i, sl in enumerate(chunks):
+            bar.set_postfix(chunk=f"{i + 1}/{len(chunks)}")
+            s = states[sl]
+            result = reach(
+                generator, controller, task, s, s, K, method, image_eps,
+                on_step=lambda _k: bar.update(1), **dict(bound_options or {}),
+            )  # fmt: skip
+            steps.append(result.verified_steps.cpu())
+    return torch.cat(steps).numpy()
+
+
+def falsify_controller(
+    generator: nn.Module,
+    controller: nn.Module,
+    task: Task,
+    states: Tensor,
+    K: int,
+    *,
+    chunk_size: int = 500,
+    seed: int = 0,
+    progress: bool = True,
+    desc: str = "falsify",
+    **options: Any,
+) -> np.ndarray:
+    """First unsafe step per state [N] (-1: no unsafe trajectory found)."""
+    out = []
+    for i, sl in enumerate(
+        tqdm(_chunks(states.shape[0], chunk_size), desc=desc, disable=not progress)
+    ):
+        res = falsify(generator, controller, task, states[sl], K, seed=seed + i, **options)
+        out.append(res.first_unsafe.cpu())
+    return torch.cat(out).numpy()
+
+
+def run_spv(
+    generator: nn.Module,
+    controllers: Mapping[str, nn.Module],
+    task: Task,
+    states: Tensor,
+    K: int,
+    method: str = "crown",
+    out_dir: str | Path | None = None,
+    *,
+    delta: float = 0.05,
+    image_eps: float = 0.0,
+    dtype: torch.dtype = torch.float64,
+    device: str | torch.device = "cpu",
+    chunk_size: int = 500,
+    bound_options: Mapping[str, Any] | None = None,
+    falsify_options: Mapping[str, Any] | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    settings: Mapping[str, Any] | None = None,
+) -> dict[str, ControllerSPV]:
+    """SPV of every controller on the same SI initial states [N, state_dim]; writes
+    spv_steps.csv, spv_curve.csv, spv_curve.png and summary.md into `out_dir` (when given).
+
+    `falsify_options=None` uses the defaults; `{"enabled": False}` skips falsification. Raises
+    `SoundnessError` (after writing the files) if a verified state is falsified.
+    """
+    if not controllers:
+        raise ValueError("run_spv needs at least one controller")
+    if states.ndim != 2 or states.shape[1] != task.state_dim:
+        raise ValueError(f"states must be [N, {task.state_dim}], got {tuple(states.shape)}")
+    method = normalise_method(method)
+    device = torch.device(device)
+    states = states.to(device=device, dtype=dtype)
+    fopts = dict(falsify_options or {})
+    do_falsify = bool(fopts.pop("enabled", True))
+    search_dtype = fopts.pop("search_dtype", "float32")
+    if isinstance(search_dtype, str):
+        search_dtype = resolve_dtype(search_dtype)
+    gen = _prepare(generator, dtype, device)
+    results: dict[str, ControllerSPV] = {}
+    errors: list[str] = []
+    for name, controller in controllers.items():
+        ctrl = _prepare(controller, dtype, device)
+        t0 = time.perf_counter()
+        steps = verify_controller(
+            gen, ctrl, task, states, K, method, image_eps=image_eps, chunk_size=chunk_size,
+            bound_options=bound_options, progress=progress, desc=f"reach {name}",
+        )  # fmt: skip
+        seconds = {"reach": time.perf_counter() - t0}
+        first_unsafe = None
+        if do_falsify:
+            t1 = time.perf_counter()
+            first_unsafe = falsify_controller(
+                gen, ctrl, task, states, K, chunk_size=chunk_size, seed=seed, progress=progress,
+                desc=f"falsify {name}", search_dtype=search_dtype, **fopts,
+            )  # fmt: skip
+            seconds["falsify"] = time.perf_counter() - t1
+            try:
+                check_disjoint(torch.from_numpy(steps), torch.from_numpy(first_unsafe), name)
+            except SoundnessError as err:
+                errors.append(str(err))
+        results[name] = ControllerSPV(steps, first_unsafe, seconds)
+    if out_dir is not None:
+        info = {
+            "task": task.name,
+            "N (initial states)": states.shape[0],
+            "K (horizon)": K,
+            "bound method": method,
+            "delta": delta,
+            "image_eps (L-inf)": image_eps,
+            "dtype": str(dtype).replace("torch.", ""),
+            "device": str(device),
+            "latent box": f"[-{task.latent_bound}, {task.latent_bound}]^{task.latent_dim}",
+            **dict(settings or {}),
+        }
+        if errors:
+            info["SOUNDNESS BUG"] = " | ".join(errors)
+        write_spv_report(
+            out_dir, results, K, delta, info,
+            title=f"{task.name}: SPV lower bound ({method}, N={states.shape[0]}, delta={delta})",
+        )  # fmt: skip
+    if errors:
+        raise SoundnessError("\n".join(errors))
+    return results
+
+
+# ---- the command -------------------------------------------------------------------------------
+def run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
+    """Hydra command body: see the module docstring and `conf/config.yaml: verify`."""
+    vcfg = cfg.verify
+    t_start = time.perf_counter()
+    task = make_task(cfg.task)
+    specs = list(vcfg.get("controllers") or [])
+    need_anchor = not specs or ANCHOR in [str(s).strip() for s in specs]
+    generator, anchor = load_models(cfg, task, need_anchor=need_anchor)
+    controllers = load_controllers(cfg, task, specs, anchor)
+    image_eps = resolve_image_eps(vcfg.get("image_eps", 0.0), task, generator)
+
+    if vcfg.get("initial_states"):
+        states = load_initial_states(vcfg.initial_states, task)
+        source = str(vcfg.initial_states)
+    else:
+        n = int(vcfg.n)
+        if n <= 0:
+            raise ValueError(f"verify.n must be positive, got {n}")
+        states = task.sample_initial_states(n, make_generator(int(vcfg.seed)))
+        source = f"{n} i.i.d. draws from the task's initial distribution (seed {vcfg.seed})"
+
+    bounds_cfg = to_container(cfg.bounds) or {}
+    method = bounds_cfg.pop("method", "crown")
+    bounds_cfg.pop("kind", None)
+    K = int(vcfg.k_max)
+    results = run_spv(
+        generator,
+        controllers,
+        task,
+        states,
+        K,
+        method,
+        out_dir,
+        delta=float(vcfg.delta),
+        image_eps=image_eps,
+        dtype=resolve_dtype(str(vcfg.dtype)),
+        device=resolve_device(str(cfg.device)),
+        chunk_size=int(vcfg.chunk_size),
+        bound_options=bounds_cfg,
+        falsify_options=to_container(vcfg.get("falsify")) or {},
+        seed=int(vcfg.seed),
+        progress=bool(vcfg.get("progress", True)),
+        settings={
+            "initial states": source,
+            "controllers": ", ".join(controllers),
+            "bound options": bounds_cfg or "defaults",
+        },
+    )
+    total = time.perf_counter() - t_start
+    summary = Path(out_dir) / "summary.md"
+    with summary.open("a") as fh:
+        fh.write(f"\nTotal wall time of the command: {total:.1f} s\n")
+    print(f"[spvt-rl] verify: wrote {out_dir} in {total:.1f} s")
+    for name, r in results.items():
+        frac = {k: float(np.mean(r.verified_steps >= k)) for k in (5, 10, 20, K) if k <= K}
+        print(
+            f"[spvt-rl]   {name}: verified fraction "
+            + ", ".join(f"K={k}: {v:.3f}" for k, v in frac.items())
+        )
+    return results

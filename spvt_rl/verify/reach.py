@@ -1,0 +1,208 @@
+"""Closed-loop reachability: generator -> controller -> known dynamics, K steps of boxes.
+
+For a batch of initial state boxes and k = 0..K-1:
+
+1. condition box from the state box (`task.condition_bounds`);
+2. action box of controller(generator(z, condition)) over z in the latent box and the condition
+   box, from ONE `compute_bounds` pass through `PerceptionController(g, c)`; with
+   `image_eps > 0` (Assumption 1's epsilon, L-inf) two passes instead: the generator's image
+   box, widened by eps and clipped to [-1, 1] (sound because true camera images lie in [-1, 1],
+   the project's image convention), then the controller on that image box;
+3. next state box from `task.step_bounds` (sound interval dynamics);
+4. safety check `task.box_is_safe` (a box with any non-finite bound is unsafe).
+
+A sample whose box is found unsafe stops being propagated: its later boxes are *frozen* at the
+last computed box (the unsafe one), and `propagated[t, i]` says whether box t of sample i was
+actually computed. `verified_steps[i]` is the largest k such that boxes 0..k are all verified
+safe (K when all are; -1 when the initial box itself is unsafe).
+
+Differentiable: with `keep_graph=True` the boxes carry the autograd graph to the networks'
+parameters (and to s0 if it requires grad) for the safety loss; by default the pass runs under
+`torch.no_grad()` (verification only).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from spvt_rl.models.closed_loop import PerceptionController
+from spvt_rl.tasks.base import Task
+
+METHODS = ("ibp", "crown", "crown-ibp", "alpha-crown")
+
+
+@dataclass
+class ReachResult:
+    """Per-step state boxes [K+1, B, state_dim], action boxes [K, B, action_dim], the mask of
+    computed boxes [K+1, B] and the verified-step count per sample [B] (long)."""
+
+    lower: Tensor
+    upper: Tensor
+    action_lower: Tensor
+    action_upper: Tensor
+    propagated: Tensor
+    verified_steps: Tensor
+
+    @property
+    def horizon(self) -> int:
+        return self.lower.shape[0] - 1
+
+    def verified(self, k: int) -> Tensor:
+        """Bool [B]: verified safe for horizon k."""
+        return self.verified_steps >= k
+
+
+def normalise_method(method: str) -> str:
+    """Accept config spellings (crown_ibp, alpha_crown) for the engine's method names."""
+    name = str(method).lower().replace("_", "-")
+    if name not in METHODS:
+        raise ValueError(f"unknown bound method {method!r}; choose one of {', '.join(METHODS)}")
+    return name
+
+
+def _compute_bounds() -> Callable[..., tuple[Tensor, Tensor]]:
+    try:
+        from spvt_rl.bounds import compute_bounds
+    except ImportError as err:  # the engine lands in its own issue
+        raise ImportError(
+            "spvt_rl.bounds.compute_bounds is not available; the bound engine is required "
+            f"for reachability ({err})"
+        ) from err
+    return compute_bounds
+
+
+def _check_eval_mode(*modules: nn.Module) -> None:
+    for module in modules:
+        for sub in module.modules():
+            if isinstance(sub, nn.modules.batchnorm._BatchNorm) and sub.training:
+                raise ValueError(
+                    "reach needs BatchNorm in eval mode (running statistics) for sound, "
+                    "batch-independent bounds; call .eval() on the generator and controller"
+                )
+
+
+def action_bounds(
+    generator: nn.Module,
+    controller: nn.Module,
+    task: Task,
+    s_lo: Tensor,
+    s_hi: Tensor,
+    method: str = "crown",
+    image_eps: float = 0.0,
+    **bound_options: Any,
+) -> tuple[Tensor, Tensor]:
+    """Box on the controller output over z in the latent box and s in [s_lo, s_hi]."""
+    compute_bounds = _compute_bounds()
+    method = normalise_method(method)
+    c_lo, c_hi = task.condition_bounds(s_lo, s_hi)
+    z_lo, z_hi = task.latent_box(s_lo.shape[0], device=s_lo.device, dtype=s_lo.dtype)
+    if image_eps == 0:
+        module = PerceptionController(generator, controller)
+        return compute_bounds(module, (z_lo, c_lo), (z_hi, c_hi), method=method, **bound_options)
+    if image_eps < 0:
+        raise ValueError(f"image_eps must be >= 0, got {image_eps}")
+    img_lo, img_hi = compute_bounds(
+        generator, (z_lo, c_lo), (z_hi, c_hi), method=method, **bound_options
+    )
+    img_lo = torch.clamp(img_lo - image_eps, min=-1.0)
+    img_hi = torch.clamp(img_hi + image_eps, max=1.0)
+    return compute_bounds(controller, img_lo, img_hi, method=method, **bound_options)
+
+
+def _finite_rows(lo: Tensor, hi: Tensor) -> Tensor:
+    return torch.isfinite(lo).all(dim=1) & torch.isfinite(hi).all(dim=1)
+
+
+def _check_inputs(task: Task, s0_lo: Tensor, s0_hi: Tensor, horizon: int) -> None:
+    if s0_lo.shape != s0_hi.shape or s0_lo.ndim != 2 or s0_lo.shape[1] != task.state_dim:
+        raise ValueError(
+            f"initial boxes must both be [B, {task.state_dim}] for task {task.name!r}, got "
+            f"{tuple(s0_lo.shape)} and {tuple(s0_hi.shape)}"
+        )
+    if not (torch.isfinite(s0_lo).all() and torch.isfinite(s0_hi).all()):
+        raise ValueError("initial state boxes contain NaN or infinite values")
+    if bool((s0_lo > s0_hi).any()):
+        raise ValueError("initial state boxes have lower > upper")
+    if int(horizon) < 0:
+        raise ValueError(f"horizon K must be >= 0, got {horizon}")
+
+
+def reach(
+    generator: nn.Module,
+    controller: nn.Module,
+    task: Task,
+    s0_lo: Tensor,
+    s0_hi: Tensor,
+    K: int,
+    method: str = "crown",
+    image_eps: float = 0.0,
+    *,
+    keep_graph: bool = False,
+    on_step: Callable[[int], None] | None = None,
+    **bound_options: Any,
+) -> ReachResult:
+    """K steps of sound reachable boxes from [s0_lo, s0_hi] ([B, state_dim]); see the module
+    docstring. `bound_options` go to `compute_bounds` (e.g. max_batch); `on_step(k)` is called
+    after each step (progress bars)."""
+    _check_inputs(task, s0_lo, s0_hi, K)
+    _check_eval_mode(generator, controller)
+    method = normalise_method(method)
+    with torch.set_grad_enabled(keep_graph and torch.is_grad_enabled()):
+        return _reach(
+            generator, controller, task, s0_lo, s0_hi, int(K), method, image_eps,
+            on_step, bound_options,
+        )  # fmt: skip
+
+
+def _reach(generator, controller, task, s0_lo, s0_hi, K, method, image_eps, on_step, opts):
+    batch, device = s0_lo.shape[0], s0_lo.device
+    lo, hi = s0_lo, s0_hi
+    active = task.box_is_safe(lo, hi) & _finite_rows(lo, hi)
+    steps = torch.where(active, 0, -1).to(torch.long)
+    los, his, masks = [lo], [hi], [torch.ones(batch, dtype=torch.bool, device=device)]
+    a_dim = task.action_dim
+    a_nan = torch.full((batch, a_dim), float("nan"), dtype=lo.dtype, device=device)
+    a_los, a_his = [], []
+    for k in range(K):
+        idx = active.nonzero(as_tuple=True)[0]
+        if idx.numel() == 0:
+            los.append(lo)
+            his.append(hi)
+            masks.append(torch.zeros_like(masks[0]))
+            a_los.append(a_nan)
+            a_his.append(a_nan)
+            if on_step is not None:
+                on_step(k)
+            continue
+        sub_lo, sub_hi = lo.index_select(0, idx), hi.index_select(0, idx)
+        a_lo, a_hi = action_bounds(
+            generator, controller, task, sub_lo, sub_hi, method, image_eps, **opts
+        )
+        n_lo, n_hi = task.step_bounds(sub_lo, sub_hi, a_lo, a_hi)
+        ok = task.box_is_safe(n_lo, n_hi) & _finite_rows(n_lo, n_hi)
+        lo, hi = lo.index_copy(0, idx, n_lo), hi.index_copy(0, idx, n_hi)
+        a_los.append(a_nan.index_copy(0, idx, a_lo))
+        a_his.append(a_nan.index_copy(0, idx, a_hi))
+        mask = torch.zeros_like(masks[0])
+        mask[idx] = True
+        los.append(lo)
+        his.append(hi)
+        masks.append(mask)
+        steps[idx[ok]] = k + 1
+        active[idx[~ok]] = False
+        if on_step is not None:
+            on_step(k)
+    empty = lo.new_empty(0, batch, a_dim)
+    return ReachResult(
+        lower=torch.stack(los),
+        upper=torch.stack(his),
+        action_lower=torch.stack(a_los) if a_los else empty,
+        action_upper=torch.stack(a_his) if a_his else empty,
+        propagated=torch.stack(masks),
+        verified_steps=steps,
+    )
