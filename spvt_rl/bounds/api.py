@@ -1,0 +1,180 @@
+"""`compute_bounds`: the one entry point of the bound engine."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from spvt_rl.bounds.crown import Propagator, Settings
+from spvt_rl.bounds.errors import BoundsError
+from spvt_rl.bounds.graph import build_graph
+
+#: method name -> (how intermediate bounds are computed, how the output is bounded)
+METHODS = {
+    "ibp": ("ibp", "ibp"),
+    "crown": ("crown", "crown"),
+    "crown-ibp": ("ibp", "crown"),
+    "alpha-crown": ("crown", "alpha"),
+}
+
+
+def normalize_method(method: str) -> str:
+    """Accept `crown_ibp` / `alpha_crown` (config file names) and any capitalisation."""
+    name = str(method).strip().lower().replace("_", "-")
+    if name not in METHODS:
+        raise BoundsError(f"unknown bound method {method!r}; choose one of {sorted(METHODS)}")
+    return name
+
+
+def _as_tuple(x: Tensor | Sequence[Tensor], what: str) -> tuple[Tensor, ...]:
+    if isinstance(x, Tensor):
+        return (x,)
+    if isinstance(x, (tuple, list)) and x and all(isinstance(t, Tensor) for t in x):
+        return tuple(x)
+    raise BoundsError(f"{what} must be a tensor or a non-empty tuple of tensors")
+
+
+def _validate(lower: tuple[Tensor, ...], upper: tuple[Tensor, ...]) -> None:
+    if len(lower) != len(upper):
+        raise BoundsError(f"{len(lower)} lower bounds but {len(upper)} upper bounds")
+    dtype, device, batch = lower[0].dtype, lower[0].device, None
+    for k, (lo, hi) in enumerate(zip(lower, upper)):
+        name = f"input {k}" if len(lower) > 1 else "input"
+        if lo.shape != hi.shape:
+            raise BoundsError(f"{name}: lower has shape {tuple(lo.shape)}, upper {tuple(hi.shape)}")
+        if lo.dim() < 2:
+            raise BoundsError(
+                f"{name}: boxes need a batch dimension and a feature dimension, got shape "
+                f"{tuple(lo.shape)} (use x[None] for a single sample)"
+            )
+        for t in (lo, hi):
+            if not t.is_floating_point():
+                raise BoundsError(f"{name}: bounds must be floating point, got {t.dtype}")
+            if t.dtype != dtype:
+                raise BoundsError(f"all bounds must share one dtype ({dtype} and {t.dtype} given)")
+            if t.device != device:
+                raise BoundsError(f"all bounds must be on one device ({device} and {t.device})")
+        if batch is None:
+            batch = lo.shape[0]
+        elif lo.shape[0] != batch:
+            raise BoundsError(f"{name}: batch size {lo.shape[0]} differs from {batch}")
+        with torch.no_grad():
+            if not (torch.isfinite(lo).all() and torch.isfinite(hi).all()):
+                raise BoundsError(f"{name}: bounds contain NaN or infinite values")
+            bad = lo > hi
+            if bad.any():
+                where = tuple(int(i) for i in bad.nonzero()[0])
+                raise BoundsError(
+                    f"{name}: lower > upper at index {where} "
+                    f"({float(lo[where]):.6g} > {float(hi[where]):.6g})"
+                )
+
+
+def compute_bounds(
+    module: nn.Module,
+    lower: Tensor | Sequence[Tensor],
+    upper: Tensor | Sequence[Tensor],
+    method: str = "crown",
+    *,
+    intersect: bool = True,
+    max_batch: int | None = None,
+    max_spec: int | None = None,
+    memory_budget_mb: float = 256.0,
+    sparse: bool = True,
+    crown_max_neurons: int | None = None,
+    intermediate: str | None = None,
+    alpha_iterations: int = 20,
+    alpha_lr: float = 0.5,
+    alpha_lr_decay: float = 0.98,
+    smooth_s_shaped: bool = False,
+) -> tuple[Tensor, Tensor]:
+    """Elementwise bounds on `module(x)` for every `x` in the per-sample boxes.
+
+    Args:
+        module: any `nn.Module` whose forward traces with torch.fx into supported ops; it is
+            called as `module(*inputs)`. BatchNorm/Dropout must be in eval mode.
+        lower, upper: `[B, ...]` tensors (or tuples of them, one per forward argument) with
+            `lower <= upper`; one dtype and device. float64 boxes compute in float64 even for
+            float32 modules.
+        method: `ibp`, `crown` (CROWN intermediates and output), `crown-ibp` (IBP
+            intermediates, CROWN output) or `alpha-crown` (CROWN intermediates, output bounds
+            optimised over the relaxation parameters, starting from CROWN).
+        intersect: intersect every CROWN bound (intermediate and final) with its IBP bound and
+            the final one with the last activation's natural range (tanh: [-1, 1]). `False`
+            gives the raw CROWN result, as other CROWN implementations report it.
+        max_batch: process at most this many samples at a time (caps memory).
+        max_spec: at most this many neurons per backward pass (default: from the budget).
+        memory_budget_mb: target size of one coefficient tensor when choosing `max_spec`.
+        sparse: bound a pre-activation that feeds only ReLUs by CROWN only where IBP cannot
+            prove the neuron stable (exactly the same result, much less work).
+        crown_max_neurons: pre-activation layers that would need CROWN bounds for more
+            neurons than this keep their IBP bounds instead (sound, looser, much faster on
+            large convolutional layers). None: no cap.
+        intermediate: alpha-crown only: "crown" (default) or "ibp" intermediate bounds.
+        alpha_iterations, alpha_lr, alpha_lr_decay: Adam steps, learning rate and its
+            per-step decay for alpha-crown.
+        smooth_s_shaped: tanh/sigmoid relaxation variant of auto_LiRPA's newest release
+            (midpoint tangent when valid); default off = the classic CROWN relaxation.
+
+    Returns:
+        `(lb, ub)` shaped like `module(x)`; differentiable w.r.t. the module's parameters.
+    """
+    if not isinstance(module, nn.Module):
+        raise BoundsError(f"module must be an nn.Module, got {type(module).__name__}")
+    name = normalize_method(method)
+    lows, highs = _as_tuple(lower, "lower"), _as_tuple(upper, "upper")
+    _validate(lows, highs)
+    intermediate_kind, final = METHODS[name]
+    if intermediate is not None:
+        if name != "alpha-crown":
+            raise BoundsError("`intermediate` is an alpha-crown option")
+        if intermediate not in ("crown", "ibp"):
+            raise BoundsError(f"intermediate must be 'crown' or 'ibp', got {intermediate!r}")
+        intermediate_kind = intermediate
+    for label, v in (("max_batch", max_batch), ("max_spec", max_spec)):
+        if v is not None and int(v) < 1:
+            raise BoundsError(f"{label} must be a positive integer, got {v}")
+    if alpha_iterations < 0 or alpha_lr <= 0:
+        raise BoundsError("alpha_iterations must be >= 0 and alpha_lr > 0")
+    settings = Settings(
+        intermediate=intermediate_kind,
+        final=final,
+        intersect=bool(intersect),
+        sparse=bool(sparse),
+        max_spec=max_spec,
+        crown_max_neurons=crown_max_neurons,
+        memory_budget=int(memory_budget_mb * 2**20),
+        alpha_iterations=int(alpha_iterations),
+        alpha_lr=float(alpha_lr),
+        alpha_lr_decay=float(alpha_lr_decay),
+    )
+    device = lows[0].device
+    for p in list(module.parameters()) + list(module.buffers()):
+        if p.device != device:
+            raise BoundsError(f"module is on {p.device} but the boxes are on {device}")
+        break
+    if final == "alpha" and torch.is_inference_mode_enabled():
+        # Optimising the relaxation needs autograd; inference tensors cannot take part.
+        with torch.inference_mode(False):
+            lows = tuple(t.clone() for t in lows)
+            highs = tuple(t.clone() for t in highs)
+            return _run(module, lows, highs, settings, max_batch, smooth_s_shaped)
+    return _run(module, lows, highs, settings, max_batch, smooth_s_shaped)
+
+
+def _run(module, lows, highs, settings, max_batch, smooth) -> tuple[Tensor, Tensor]:
+    centres = [(lo + hi) / 2 for lo, hi in zip(lows, highs)]
+    graph = build_graph(module, centres, lows[0].dtype, smooth)
+    batch = lows[0].shape[0]
+    step = batch if max_batch is None else int(max_batch)
+    out_lo, out_hi = [], []
+    for k in range(0, batch, step):
+        boxes = [(lo[k : k + step], hi[k : k + step]) for lo, hi in zip(lows, highs)]
+        lo, hi = Propagator(graph, boxes, settings).run()
+        out_lo.append(lo)
+        out_hi.append(hi)
+    if len(out_lo) == 1:
+        return out_lo[0], out_hi[0]
+    return torch.cat(out_lo), torch.cat(out_hi)

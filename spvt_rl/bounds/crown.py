@@ -1,0 +1,334 @@
+"""Bound propagation over a `BoundGraph`: IBP, backward CROWN and alpha-CROWN.
+
+Walk the graph once in topological order. Every node gets an interval ("known bounds"): inputs
+get their box, other nodes the IBP image of their inputs' known bounds, and the pre-activation
+nodes (inputs of ReLU/Tanh/...) additionally a backward-CROWN bound when the method asks for
+CROWN intermediates. The output is then bounded by one more backward pass (CROWN) or by the
+optimised version of it (alpha-CROWN), and finally intersected with its IBP bound and with the
+natural range of the last activation.
+
+Work sharing: the batch is the leading dimension of every coefficient tensor, so each layer is
+one large matrix product with the (shared) weight; a pre-activation feeding only ReLUs is
+bounded by CROWN only where IBP cannot prove the neuron stable (a stable ReLU's relaxation is
+exact whatever its bounds), one padded row set per sample; the first step back from a dense
+layer gathers weight rows instead of multiplying by an identity; rows are chunked to cap memory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from spvt_rl.bounds.graph import BoundGraph
+from spvt_rl.bounds.ops.activation import ActivationOp, Relaxation, ReLUOp
+from spvt_rl.bounds.ops.base import AffineOp, ConstantOp, InputOp, Interval, flat_sum
+from spvt_rl.bounds.ops.linear import DenseOp
+
+
+@dataclass
+class Settings:
+    """Resolved options of one `compute_bounds` call (see its docstring)."""
+
+    intermediate: str  # "ibp" | "crown"
+    final: str  # "ibp" | "crown" | "alpha"
+    intersect: bool = True
+    sparse: bool = True
+    max_spec: int | None = None
+    crown_max_neurons: int | None = None
+    memory_budget: int = 256 * 2**20
+    alpha_iterations: int = 20
+    alpha_lr: float = 0.5
+    alpha_lr_decay: float = 0.98
+
+
+class Propagator:
+    """Bounds for one batch of input boxes."""
+
+    def __init__(self, graph: BoundGraph, boxes: list[Interval], settings: Settings) -> None:
+        self.graph = graph
+        self.ops = graph.ops
+        self.boxes = boxes
+        self.settings = settings
+        self.batch = boxes[0][0].shape[0]
+        self.known: dict[int, Interval] = {}
+        self._relax: dict[int, Relaxation] = {}
+        self._ancestors: dict[int, list[int]] = {}
+        self.stats: dict[str, int] = {"rows": 0}
+
+    # --- forward walk ------------------------------------------------------------------------
+    def run(self) -> Interval:
+        ops, s = self.ops, self.settings
+        targets = {op.inputs[0] for op in ops if isinstance(op, ActivationOp)}
+        for i, op in enumerate(ops):
+            if isinstance(op, InputOp):
+                self.known[i] = self.boxes[op.index]
+            elif isinstance(op, ConstantOp):
+                v = op.value.expand(self.batch, *op.shape)
+                self.known[i] = (v, v)
+            else:
+                ibp = op.ibp(*[self.known[j] for j in op.inputs])
+                if i in targets and i != self.graph.output and s.intermediate == "crown":
+                    ibp = self.crown_intermediate(i, ibp)
+                self.known[i] = ibp
+        out = self.graph.output
+        lo, hi = self.known[out]
+        if s.final != "ibp":
+            rows = self.ops[out].shape
+            n = _numel(rows)
+            c_lo, c_hi = self.final_bounds(out, n)
+            c_lo, c_hi = c_lo.reshape(lo.shape), c_hi.reshape(hi.shape)
+            if s.intersect:
+                lo, hi = torch.maximum(lo, c_lo), torch.minimum(hi, c_hi)
+            else:
+                lo, hi = c_lo, c_hi
+        if s.intersect:
+            lo, hi = self.clip_natural(out, lo, hi)
+        return lo, hi
+
+    def clip_natural(self, out: int, lo: Tensor, hi: Tensor) -> Interval:
+        op = self.ops[out]
+        if isinstance(op, ActivationOp):
+            a, b = op.natural_range
+            if a is not None:
+                lo, hi = lo.clamp(min=a), hi.clamp(min=a)
+            if b is not None:
+                lo, hi = lo.clamp(max=b), hi.clamp(max=b)
+        return lo, hi
+
+    def crown_intermediate(self, i: int, ibp: Interval) -> Interval:
+        """CROWN bounds of pre-activation node `i` (only unstable neurons if it feeds ReLUs)."""
+        s = self.settings
+        lo, hi = ibp
+        shape = lo.shape
+        lo_f, hi_f = lo.reshape(self.batch, -1), hi.reshape(self.batch, -1)
+        n = lo_f.shape[1]
+        relu_only = all(isinstance(self.ops[c], ReLUOp) for c in self.graph.consumers[i])
+        if s.sparse and relu_only:
+            with torch.no_grad():
+                unstable = (lo_f < 0) & (hi_f > 0)
+                counts = unstable.sum(1)
+                r = int(counts.max()) if counts.numel() else 0
+            if r == 0 or (s.crown_max_neurons is not None and r > s.crown_max_neurons):
+                return ibp
+            with torch.no_grad():
+                order = torch.argsort((~unstable).to(torch.int8), dim=1, stable=True)
+                idx = order[:, :r]
+                valid = torch.arange(r, device=lo.device)[None, :] < counts[:, None]
+                write = torch.where(valid, idx, n)  # column n is a scratch slot
+            c_lo, c_hi = self.rows_bounds(i, idx)
+            pad = torch.zeros(self.batch, 1, dtype=lo.dtype, device=lo.device)
+            new_lo = torch.cat([lo_f, pad], 1).scatter(1, write, c_lo)[:, :n]
+            new_hi = torch.cat([hi_f, pad], 1).scatter(1, write, c_hi)[:, :n]
+        else:
+            if s.crown_max_neurons is not None and n > s.crown_max_neurons:
+                return ibp
+            new_lo, new_hi = self.all_bounds(i, n)
+        if s.intersect:
+            new_lo, new_hi = torch.maximum(new_lo, lo_f), torch.minimum(new_hi, hi_f)
+        return new_lo.reshape(shape), new_hi.reshape(shape)
+
+    # --- backward passes ---------------------------------------------------------------------
+    def _row_chunk(self, start: int) -> int:
+        s = self.settings
+        if s.max_spec is not None:
+            return max(1, int(s.max_spec))
+        width = max(_numel(self.ops[j].shape) for j in self.ancestors(start))
+        item = self.boxes[0][0].element_size()
+        per_row = 2 * width * item * self.batch  # two rows (lower, upper) per neuron
+        return max(1, s.memory_budget // per_row)
+
+    def rows_bounds(self, start: int, idx: Tensor, alphas=None) -> Interval:
+        """Lower/upper CROWN bounds of neurons `idx` [Bx, R] (flat indices) of node `start`."""
+        chunk = self._row_chunk(start)
+        lows, highs = [], []
+        for k in range(0, idx.shape[1], chunk):
+            part = idx[:, k : k + chunk]
+            val = self.backward(start, part, alphas)
+            r = part.shape[1]
+            lows.append(val[:, :r])
+            highs.append(-val[:, r:])
+        return torch.cat(lows, 1), torch.cat(highs, 1)
+
+    def all_bounds(self, start: int, n: int) -> Interval:
+        idx = torch.arange(n, device=self.boxes[0][0].device)[None, :]
+        return self.rows_bounds(start, idx)
+
+    def ancestors(self, start: int) -> list[int]:
+        if start not in self._ancestors:
+            self._ancestors[start] = self.graph.ancestors(start)
+        return self._ancestors[start]
+
+    def relaxation(self, n: int) -> Relaxation:
+        if n not in self._relax:
+            op = self.ops[n]
+            lo, hi = self.known[op.inputs[0]]
+            r = op.relax(lo, hi)
+            self._relax[n] = Relaxation(
+                r.lw.unsqueeze(1),
+                None if r.lb is None else r.lb.unsqueeze(1),
+                r.uw.unsqueeze(1),
+                None if r.ub is None else r.ub.unsqueeze(1),
+            )
+        return self._relax[n]
+
+    def backward(self, start: int, idx: Tensor, alphas=None) -> Tensor:
+        """Lower bounds [B, 2R] of the rows (+e_idx, -e_idx) of node `start`.
+
+        `alphas` (alpha-CROWN) maps activation nodes to their per-row parameters and gives the
+        (detached) known bounds to relax with; None uses the cached CROWN relaxations.
+        """
+        ops = self.ops
+        r = idx.shape[1]
+        self.stats["rows"] += 2 * r * max(idx.shape[0], 1)
+        idx2 = torch.cat([idx, idx], 1)
+        dtype = self.boxes[0][0].dtype
+        device = idx.device
+        sign = torch.cat(
+            [torch.ones(r, dtype=dtype, device=device), -torch.ones(r, dtype=dtype, device=device)]
+        )
+        acc: dict[int, Tensor] = {}
+        total: Tensor | int = 0
+        op = ops[start]
+        order = self.ancestors(start)[::-1]
+        if isinstance(op, DenseOp) and len(op.shape) == 1:
+            A_in, bias = op.backward_rows(idx2, sign)
+            acc[op.inputs[0]] = A_in
+            if bias is not None:
+                total = total + bias
+            order = order[1:]
+        else:
+            n = _numel(op.shape)
+            A0 = torch.zeros(idx2.shape[0], 2 * r, n, dtype=dtype, device=device)
+            A0.scatter_(2, idx2.unsqueeze(-1), sign[None, :, None].expand(idx2.shape[0], -1, 1))
+            acc[start] = A0.reshape(idx2.shape[0], 2 * r, *op.shape)
+        for node in order:
+            A = acc.pop(node, None)
+            if A is None:
+                continue
+            op = ops[node]
+            if isinstance(op, InputOp):
+                total = total + _concretize(A, *self.boxes[op.index])
+            elif isinstance(op, ConstantOp):
+                total = total + flat_sum(A * op.value)
+            elif isinstance(op, ActivationOp):
+                if alphas is not None and node in alphas[0]:
+                    lo, hi = alphas[1][op.inputs[0]]
+                    rel = op.relax_alpha(lo, hi, alphas[0][node])
+                else:
+                    rel = self.relaxation(node)
+                A_new, bias = _apply_relaxation(A, rel)
+                _accumulate(acc, op.inputs[0], A_new)
+                total = total + bias
+            else:
+                assert isinstance(op, AffineOp)
+                A_ins, bias = op.backward(A)
+                for j, A_j in zip(op.inputs, A_ins):
+                    if A_j is not None:
+                        _accumulate(acc, j, A_j)
+                if bias is not None:
+                    total = total + bias
+        if isinstance(total, int):
+            return torch.zeros(self.batch, 2 * r, dtype=dtype, device=device)
+        return total.expand(self.batch, 2 * r)
+
+    # --- output ------------------------------------------------------------------------------
+    def final_bounds(self, out: int, n: int) -> Interval:
+        if self.settings.final == "alpha":
+            return self.alpha_bounds(out, n)
+        return self.all_bounds(out, n)
+
+    def alpha_bounds(self, out: int, n: int) -> Interval:
+        """alpha-CROWN on the output: optimise relaxation parameters per output row."""
+        s = self.settings
+        device = self.boxes[0][0].device
+        acts = [j for j in self.ancestors(out) if isinstance(self.ops[j], ActivationOp)]
+        chunk = self._row_chunk(out)
+        lows, highs = [], []
+        for k in range(0, n, chunk):
+            idx = torch.arange(k, min(n, k + chunk), device=device)[None, :]
+            rows = 2 * idx.shape[1]
+            with torch.inference_mode(False), torch.enable_grad():
+                fixed = {j: tuple(t.detach().clone() for t in self.known[j]) for j in self.known}
+                params = {}
+                for j in acts:
+                    lo, hi = fixed[self.ops[j].inputs[0]]
+                    a = self.ops[j].alpha_init(lo, hi, rows)
+                    if a is not None:
+                        params[j] = a.requires_grad_(True)
+                best_val = None
+                best = {j: a.detach().clone() for j, a in params.items()}
+                optim = torch.optim.Adam(list(params.values()), lr=s.alpha_lr)
+                sched = torch.optim.lr_scheduler.ExponentialLR(optim, s.alpha_lr_decay)
+                for it in range(s.alpha_iterations + 1):
+                    for j, a in params.items():
+                        lo, hi = fixed[self.ops[j].inputs[0]]
+                        self.ops[j].alpha_project(lo, hi, a)
+                    val = self.backward(out, idx, (params, fixed))
+                    with torch.no_grad():
+                        if best_val is None:
+                            improved = torch.ones_like(val, dtype=torch.bool)
+                            best_val = val.detach().clone()
+                        else:
+                            improved = val > best_val
+                            best_val = torch.maximum(best_val, val.detach())
+                        for j, a in params.items():
+                            best[j] = _select_rows(
+                                improved, a.detach(), best[j], self.ops[j].alpha_batch_dim
+                            )
+                    if it == s.alpha_iterations or not params:
+                        break
+                    grads = torch.autograd.grad(-val.sum(), list(params.values()))
+                    for a, g in zip(params.values(), grads):
+                        a.grad = g
+                    optim.step()
+                    sched.step()
+            # Recompute with the best parameters and the live (differentiable) known bounds.
+            val = self.backward(out, idx, (best, self.known))
+            r = idx.shape[1]
+            lows.append(val[:, :r])
+            highs.append(-val[:, r:])
+        return torch.cat(lows, 1), torch.cat(highs, 1)
+
+
+def _select_rows(improved: Tensor, new: Tensor, old: Tensor, batch_dim: int) -> Tensor:
+    """Per (sample, row) take `new` where `improved` [B, R]; params have B at `batch_dim`."""
+    shape = (1,) * batch_dim + tuple(improved.shape) + (1,) * (new.dim() - batch_dim - 2)
+    return torch.where(improved.reshape(shape), new, old)
+
+
+def _accumulate(acc: dict[int, Tensor], j: int, A: Tensor) -> None:
+    acc[j] = A if j not in acc else acc[j] + A
+
+
+def _apply_relaxation(A: Tensor, rel: Relaxation) -> tuple[Tensor, Tensor]:
+    """Positive coefficients take the lower line, negative ones the upper line."""
+    pos = A.clamp(min=0)
+    neg = A - pos
+    A_new = pos * rel.lw + neg * rel.uw
+    bias = 0
+    if rel.lb is not None:
+        bias = bias + flat_sum(pos * rel.lb)
+    if rel.ub is not None:
+        bias = bias + flat_sum(neg * rel.ub)
+    return A_new, bias
+
+
+def _concretize(A: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
+    """min over the box of the rows A . x: A . c - |A| . r, per sample -> [B, R]."""
+    c = ((lo + hi) / 2).flatten(1)
+    rad = ((hi - lo) / 2).flatten(1)
+    A2 = A.flatten(2)
+    if A2.shape[0] == 1:
+        return (c @ A2[0].T) - (rad @ A2[0].abs().T)
+    return torch.bmm(A2, c.unsqueeze(-1)).squeeze(-1) - torch.bmm(
+        A2.abs(), rad.unsqueeze(-1)
+    ).squeeze(-1)
+
+
+def _numel(shape: tuple[int, ...]) -> int:
+    n = 1
+    for d in shape:
+        n *= d
+    return n

@@ -1,0 +1,293 @@
+"""Elementwise activations: IBP rule, CROWN linear relaxation and alpha-CROWN parameters.
+
+The CROWN relaxations are the standard ones (as in auto_LiRPA, so results can be compared):
+
+* ReLU / LeakyReLU(s), pre-activation bounds [l, u]. Stable neurons are exact (slope 1 or s).
+  Unstable: upper bound is the chord through (l, f(l)) and (u, f(u)); lower bound passes
+  through 0 with slope 1 when the chord slope exceeds 1/2 (i.e. u > -l), else slope s
+  ("adaptive" lower slope). alpha-CROWN optimises the lower slope in [s, 1].
+* Tanh / Sigmoid (S-shaped, inflection at 0, convex left of it, concave right of it):
+  u <= 0: upper = chord, lower = tangent at the midpoint;
+  l >= 0: lower = chord, upper = tangent at the midpoint;
+  l < 0 < u: lower = chord if its slope is below f'(l), else the tangent at the point d_l <= 0
+  whose tangent passes below (g, f(g)), g = u rounded up to the next multiple of 0.01
+  (a precomputed table, as auto_LiRPA does); the upper bound is the mirror image.
+  alpha-CROWN optimises the tangent points inside the ranges where the tangent stays sound.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+
+import torch
+from torch import Tensor
+
+from spvt_rl.bounds.ops.base import Interval, Op
+
+_TABLE_STEP = 0.01
+_TABLE_LIMIT = 500.0
+
+
+@dataclass
+class Relaxation:
+    """y >= lw * x + lb and y <= uw * x + ub for x in the pre-activation box (None means 0)."""
+
+    lw: Tensor
+    lb: Tensor | None
+    uw: Tensor
+    ub: Tensor | None
+
+
+@dataclass
+class ActivationOp(Op):
+    """A monotone elementwise nonlinearity."""
+
+    #: Interval that contains every output (used to clip the final bounds).
+    natural_range: tuple[float | None, float | None] = (None, None)
+    #: Position of the batch dimension in this op's alpha-CROWN parameter tensor.
+    alpha_batch_dim = 0
+
+    def fn(self, x: Tensor) -> Tensor:
+        raise NotImplementedError
+
+    def ibp(self, bounds: Interval) -> Interval:
+        lo, hi = bounds
+        return self.fn(lo), self.fn(hi)
+
+    def relax(self, lo: Tensor, hi: Tensor) -> Relaxation:
+        raise NotImplementedError
+
+    # --- alpha-CROWN -------------------------------------------------------------------------
+    def alpha_init(self, lo: Tensor, hi: Tensor, rows: int) -> Tensor | None:
+        """Initial optimisable parameters for `rows` rows (the CROWN choice), or None."""
+        return None
+
+    def alpha_project(self, lo: Tensor, hi: Tensor, alpha: Tensor) -> None:
+        """Clamp `alpha` (in place) to the range where the relaxation stays sound."""
+
+    def relax_alpha(self, lo: Tensor, hi: Tensor, alpha: Tensor) -> Relaxation:
+        """Relaxation with per-row parameters: tensors broadcastable to [B, R, *shape]."""
+        raise NotImplementedError
+
+
+@dataclass
+class ReLUOp(ActivationOp):
+    """ReLU (negative_slope 0) or LeakyReLU with 0 <= negative_slope <= 1."""
+
+    negative_slope: float = 0.0
+
+    def fn(self, x: Tensor) -> Tensor:
+        if self.negative_slope == 0.0:
+            return torch.relu(x)
+        return torch.nn.functional.leaky_relu(x, self.negative_slope)
+
+    def _upper(self, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+        s = self.negative_slope
+        lo_r = lo.clamp(max=0)
+        hi_r = torch.maximum(hi.clamp(min=0), lo_r + 1e-8)
+        uw = (hi_r - s * lo_r) / (hi_r - lo_r)
+        ub = -lo_r * uw + s * lo_r
+        return uw, ub
+
+    def relax(self, lo: Tensor, hi: Tensor) -> Relaxation:
+        s = self.negative_slope
+        uw, ub = self._upper(lo, hi)
+        lw = torch.where(uw > 0.5, 1.0, s).to(uw.dtype)
+        lw = torch.where(lo >= 0, 1.0, torch.where(hi <= 0, s, lw))
+        return Relaxation(lw, None, uw, ub)
+
+    def alpha_init(self, lo: Tensor, hi: Tensor, rows: int) -> Tensor:
+        lw = self.relax(lo, hi).lw.detach()
+        return lw.unsqueeze(1).expand(lw.shape[0], rows, *lw.shape[1:]).clone()
+
+    def alpha_project(self, lo: Tensor, hi: Tensor, alpha: Tensor) -> None:
+        alpha.data.clamp_(self.negative_slope, 1.0)
+
+    def relax_alpha(self, lo: Tensor, hi: Tensor, alpha: Tensor) -> Relaxation:
+        base = self.relax(lo, hi)
+        unstable = ((lo < 0) & (hi > 0)).unsqueeze(1)
+        lw = torch.where(unstable, alpha, base.lw.unsqueeze(1))
+        return Relaxation(lw, None, base.uw.unsqueeze(1), base.ub.unsqueeze(1))
+
+
+@cache
+def _tangent_tables(name: str) -> tuple[Tensor, Tensor]:
+    """Tangent points for an S-shaped function on the grid g_i = 0.01 i, in float64.
+
+    d_lower[i] <= 0 is the largest point whose tangent lies below f at g_i (so the tangent is a
+    lower bound of f on [-inf, g_i]); d_upper[i] >= 0 the smallest point whose tangent lies
+    above f at -g_i. Found by bisection (the tangent line at d, evaluated at g, is monotone in d).
+    """
+    f, df = _FUNCTIONS[name]
+    n = int(_TABLE_LIMIT / _TABLE_STEP) + 5
+    grid = _TABLE_STEP * torch.arange(n, dtype=torch.float64)
+
+    def below(g: Tensor, d: Tensor) -> Tensor:  # tangent at d is <= f at g
+        return df(d) * (g - d) + f(d) <= f(g)
+
+    def above(g: Tensor, d: Tensor) -> Tensor:  # tangent at d is >= f at g
+        return df(d) * (g - d) + f(d) >= f(g)
+
+    lo = -torch.ones_like(grid)
+    while not bool(below(grid, lo).all()):
+        lo = torch.where(below(grid, lo), lo, 2 * lo)
+    hi = torch.zeros_like(grid)
+    for _ in range(100):
+        mid = (lo + hi) / 2
+        ok = below(grid, mid)
+        lo, hi = torch.where(ok, mid, lo), torch.where(ok, hi, mid)
+    d_lower = lo
+
+    lo = torch.zeros_like(grid)
+    hi = torch.ones_like(grid)
+    while not bool(above(-grid, hi).all()):
+        hi = torch.where(above(-grid, hi), hi, 2 * hi)
+    for _ in range(100):
+        mid = (lo + hi) / 2
+        ok = above(-grid, mid)
+        lo, hi = torch.where(ok, lo, mid), torch.where(ok, mid, hi)
+    d_upper = hi
+    return d_lower, d_upper
+
+
+_DEVICE_TABLES: dict[tuple[str, torch.device, torch.dtype], tuple[Tensor, Tensor]] = {}
+
+
+def _tables_on(name: str, like: Tensor) -> tuple[Tensor, Tensor]:
+    key = (name, like.device, like.dtype)
+    if key not in _DEVICE_TABLES:
+        d_lower, d_upper = _tangent_tables(name)
+        _DEVICE_TABLES[key] = (d_lower.to(like), d_upper.to(like))
+    return _DEVICE_TABLES[key]
+
+
+def _lookup(table: Tensor, bound: Tensor) -> tuple[Tensor, Tensor]:
+    """Table entry for the grid point just above `bound` (>= 0), and whether it is in range."""
+    with torch.no_grad():
+        index = (bound / _TABLE_STEP).to(torch.long).clamp(min=0) + 1
+        in_range = index < table.numel()
+        index = index.clamp(max=table.numel() - 1)
+    return table[index], in_range
+
+
+def _tanh(x: Tensor) -> Tensor:
+    return torch.tanh(x)
+
+
+def _dtanh(x: Tensor) -> Tensor:
+    return 1 - torch.tanh(x).square()
+
+
+def _dsigmoid(x: Tensor) -> Tensor:
+    s = torch.sigmoid(x)
+    return s * (1 - s)
+
+
+_FUNCTIONS = {"tanh": (_tanh, _dtanh), "sigmoid": (torch.sigmoid, _dsigmoid)}
+
+
+@dataclass
+class SShapedOp(ActivationOp):
+    """Tanh or Sigmoid: convex on (-inf, 0], concave on [0, inf), increasing."""
+
+    name: str = "tanh"
+    alpha_batch_dim = 1
+    #: Use the midpoint tangent when it is a valid and smoother choice for l < 0 < u
+    #: (auto_LiRPA's newest default, "smoothness enhancement"); off reproduces the
+    #: relaxation of auto_LiRPA 0.3 / 2025 releases.
+    smooth: bool = False
+
+    def fn(self, x: Tensor) -> Tensor:
+        return _FUNCTIONS[self.name][0](x)
+
+    def dfn(self, x: Tensor) -> Tensor:
+        return _FUNCTIONS[self.name][1](x)
+
+    def _cases(self, lo: Tensor, hi: Tensor) -> dict[str, Tensor]:
+        f, df = self.fn, self.dfn
+        y_lo, y_hi = f(lo), f(hi)
+        k = (y_hi - y_lo) / (hi - lo).clamp(min=1e-8)
+        mid = (lo + hi) / 2
+        neg, pos = hi <= 0, lo >= 0
+        both = ~(neg | pos)
+        d_lower_tab, d_upper_tab = _tables_on(self.name, lo)
+        d_l, ok_l = _lookup(d_lower_tab, hi)
+        d_u, ok_u = _lookup(d_upper_tab, -lo)
+        with torch.no_grad():
+            chord_l = pos | (both & (k < df(lo)))
+            chord_u = neg | (both & (k < df(hi)))
+            mid_l = neg.clone()
+            mid_u = pos.clone()
+            if self.smooth:
+                mid_l |= both & (d_l >= mid)
+                mid_u |= both & (d_u < mid)
+                chord_l &= ~mid_l
+                chord_u &= ~mid_u
+            # Beyond the table (|bound| > 500) use the constant bounds f(l) <= y <= f(u).
+            flat_l = both & ~chord_l & ~mid_l & ~ok_l
+            flat_u = both & ~chord_u & ~mid_u & ~ok_u
+        return dict(
+            y_lo=y_lo, y_hi=y_hi, k=k, mid=mid, d_l=d_l, d_u=d_u, both=both,
+            chord_l=chord_l, chord_u=chord_u, mid_l=mid_l, mid_u=mid_u,
+            flat_l=flat_l, flat_u=flat_u,
+        )  # fmt: skip
+
+    def _lines(self, c: dict[str, Tensor], lo: Tensor, t_l: Tensor, t_u: Tensor) -> Relaxation:
+        f, df = self.fn, self.dfn
+        k, y_lo, y_hi = c["k"], c["y_lo"], c["y_hi"]
+        chord_b = y_lo - k * lo
+        s_l, s_u = df(t_l), df(t_u)
+        lw = torch.where(c["chord_l"], k, s_l)
+        lb = torch.where(c["chord_l"], chord_b, f(t_l) - s_l * t_l)
+        uw = torch.where(c["chord_u"], k, s_u)
+        ub = torch.where(c["chord_u"], chord_b, f(t_u) - s_u * t_u)
+        zero = torch.zeros((), dtype=lo.dtype, device=lo.device)
+        lw = torch.where(c["flat_l"], zero, lw)
+        lb = torch.where(c["flat_l"], y_lo, lb)
+        uw = torch.where(c["flat_u"], zero, uw)
+        ub = torch.where(c["flat_u"], y_hi, ub)
+        return Relaxation(lw, lb, uw, ub)
+
+    def relax(self, lo: Tensor, hi: Tensor) -> Relaxation:
+        c = self._cases(lo, hi)
+        t_l = torch.where(c["mid_l"], c["mid"], c["d_l"])
+        t_u = torch.where(c["mid_u"], c["mid"], c["d_u"])
+        return self._lines(c, lo, t_l, t_u)
+
+    # alpha: [2, B, R, *shape] = (tangent point of the lower line, of the upper line)
+    def alpha_init(self, lo: Tensor, hi: Tensor, rows: int) -> Tensor:
+        c = self._cases(lo, hi)
+        t_l = torch.where(c["mid_l"], c["mid"], c["d_l"]).detach()
+        t_u = torch.where(c["mid_u"], c["mid"], c["d_u"]).detach()
+        t = torch.stack([t_l, t_u]).unsqueeze(2)
+        return t.expand(2, t.shape[1], rows, *t.shape[3:]).clone()
+
+    def _alpha_limits(self, lo: Tensor, hi: Tensor) -> tuple[Tensor, ...]:
+        with torch.no_grad():
+            c = self._cases(lo, hi)
+            both = c["both"]
+            # lower tangent: anywhere in [l, u] when u <= 0 (convex); at or left of d_l when
+            # l < 0 < u (valid against f(g) and convexity); upper tangent symmetric.
+            l_min = torch.where(both, torch.minimum(lo, c["d_l"]), lo)
+            l_max = torch.where(both, c["d_l"], hi)
+            u_min = torch.where(both, c["d_u"], lo)
+            u_max = torch.where(both, torch.maximum(hi, c["d_u"]), hi)
+        return l_min, l_max, u_min, u_max
+
+    def alpha_project(self, lo: Tensor, hi: Tensor, alpha: Tensor) -> None:
+        l_min, l_max, u_min, u_max = (x.unsqueeze(1) for x in self._alpha_limits(lo, hi))
+        alpha.data[0] = torch.maximum(torch.minimum(alpha.data[0], l_max), l_min)
+        alpha.data[1] = torch.maximum(torch.minimum(alpha.data[1], u_max), u_min)
+
+    def relax_alpha(self, lo: Tensor, hi: Tensor, alpha: Tensor) -> Relaxation:
+        c = {k: v.unsqueeze(1) for k, v in self._cases(lo, hi).items()}
+        return self._lines(c, lo.unsqueeze(1), alpha[0], alpha[1])
+
+
+def tanh_op(inputs: tuple[int, ...], shape: tuple[int, ...], path: str) -> SShapedOp:
+    return SShapedOp(inputs, shape, path, natural_range=(-1.0, 1.0), name="tanh")
+
+
+def sigmoid_op(inputs: tuple[int, ...], shape: tuple[int, ...], path: str) -> SShapedOp:
+    return SShapedOp(inputs, shape, path, natural_range=(0.0, 1.0), name="sigmoid")

@@ -1,0 +1,61 @@
+"""Node types of the bound graph and the conventions every op follows.
+
+Shapes: a node's `shape` is its per-sample shape (no batch dimension). Interval bounds are
+tensors `[B, *shape]`. A linear-bound coefficient tensor `A` has shape `[Bx, R, *shape]`, where
+`R` counts the linear functions ("rows") being bounded and `Bx` is `B`, or 1 while `A` is still
+the same for every sample (then it broadcasts and the work is shared across the batch).
+
+Backward (CROWN) propagation always computes *lower* bounds of the rows: an upper bound of
+`c . y` is minus the lower bound of `-c . y`. So a relaxation needs only one rule: positive
+coefficients take the lower linear bound of an activation, negative ones its upper bound.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from torch import Tensor
+
+Interval = tuple[Tensor, Tensor]
+
+
+@dataclass
+class Op:
+    """One node of the bound graph: its input node indices and per-sample output shape."""
+
+    inputs: tuple[int, ...]
+    shape: tuple[int, ...]
+    path: str  # where it comes from in the traced module, for error messages
+
+    def ibp(self, *bounds: Interval) -> Interval:
+        raise NotImplementedError
+
+
+@dataclass
+class InputOp(Op):
+    """The `index`-th positional input of the module (a box per sample)."""
+
+    index: int = 0
+
+
+@dataclass
+class ConstantOp(Op):
+    """A value that does not depend on the inputs (per-sample shape, shared by the batch)."""
+
+    value: Tensor | None = None
+
+    def ibp(self) -> Interval:  # pragma: no cover - constants are seeded, never propagated
+        raise RuntimeError("constants are not propagated")
+
+
+class AffineOp(Op):
+    """An op that is affine in its inputs: exact IBP rule and exact backward rule."""
+
+    def backward(self, A: Tensor) -> tuple[list[Tensor | None], Tensor | None]:
+        """Coefficients on each input for the rows `A . y`, plus the constant term `[Bx, R]`."""
+        raise NotImplementedError
+
+
+def flat_sum(x: Tensor, start: int = 2) -> Tensor:
+    """Sum over all dimensions from `start` on (the per-sample feature dimensions of `A`)."""
+    return x.flatten(start).sum(-1) if x.dim() > start else x
