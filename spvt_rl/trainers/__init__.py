@@ -1,0 +1,1 @@
+"""Training loops: cGAN generators, anchor controllers (imitation, PPO), SPVT."""
