@@ -1,1 +1,13 @@
+# alpha-CROWN: CROWN intermediate bounds, output bounds optimised over the relaxation
+# parameters (ReLU lower slopes, tanh/sigmoid tangent points) starting from CROWN.
+# Keys are keyword arguments of spvt_rl.bounds.compute_bounds (read as cfg.bounds).
 method: alpha-crown
+alpha_iterations: 20     # Adam steps
+alpha_lr: 0.5            # Adam learning rate
+alpha_lr_decay: 0.98     # learning-rate factor per step
+intermediate: crown      # crown | ibp (ibp: much cheaper on large conv generators)
+intersect: true          # intersect with IBP and the last activation's range
+max_batch: null          # samples per pass (null: the whole batch at once)
+max_spec: null           # neurons per backward pass (null: chosen from memory_budget_mb)
+memory_budget_mb: 256    # target size of one coefficient tensor
+crown_max_neurons: null  # layers needing CROWN bounds for more neurons keep IBP (null: no cap)

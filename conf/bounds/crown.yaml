@@ -1,1 +1,8 @@
+# Full backward CROWN: intermediate (pre-activation) bounds by CROWN too.
+# Keys are keyword arguments of spvt_rl.bounds.compute_bounds (read as cfg.bounds).
 method: crown
+intersect: true          # intersect with IBP and the last activation's range (false: raw CROWN)
+max_batch: null          # samples per pass (null: the whole batch at once)
+max_spec: null           # neurons per backward pass (null: chosen from memory_budget_mb)
+memory_budget_mb: 256    # target size of one coefficient tensor
+crown_max_neurons: null  # layers needing CROWN bounds for more neurons keep IBP (null: no cap)

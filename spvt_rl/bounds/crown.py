@@ -259,9 +259,11 @@ class Propagator:
                         params[j] = a.requires_grad_(True)
                 best_val = None
                 best = {j: a.detach().clone() for j, a in params.items()}
-                optim = torch.optim.Adam(list(params.values()), lr=s.alpha_lr)
-                sched = torch.optim.lr_scheduler.ExponentialLR(optim, s.alpha_lr_decay)
-                for it in range(s.alpha_iterations + 1):
+                steps = s.alpha_iterations if params else 0
+                if steps:
+                    optim = torch.optim.Adam(list(params.values()), lr=s.alpha_lr)
+                    sched = torch.optim.lr_scheduler.ExponentialLR(optim, s.alpha_lr_decay)
+                for it in range(steps + 1 if params else 0):
                     for j, a in params.items():
                         lo, hi = fixed[self.ops[j].inputs[0]]
                         self.ops[j].alpha_project(lo, hi, a)
@@ -277,7 +279,7 @@ class Propagator:
                             best[j] = _select_rows(
                                 improved, a.detach(), best[j], self.ops[j].alpha_batch_dim
                             )
-                    if it == s.alpha_iterations or not params:
+                    if it == steps:
                         break
                     grads = torch.autograd.grad(-val.sum(), list(params.values()))
                     for a, g in zip(params.values(), grads):

@@ -18,7 +18,6 @@ The CROWN relaxations are the standard ones (as in auto_LiRPA, so results can be
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
 
 import torch
 from torch import Tensor
@@ -111,64 +110,69 @@ class ReLUOp(ActivationOp):
         return Relaxation(lw, None, base.uw.unsqueeze(1), base.ub.unsqueeze(1))
 
 
-@cache
-def _tangent_tables(name: str) -> tuple[Tensor, Tensor]:
-    """Tangent points for an S-shaped function on the grid g_i = 0.01 i, in float64.
+class _TangentTable:
+    """Tangent points of an S-shaped function on the grid g_i = 0.01 i, solved on demand.
 
-    d_lower[i] <= 0 is the largest point whose tangent lies below f at g_i (so the tangent is a
-    lower bound of f on [-inf, g_i]); d_upper[i] >= 0 the smallest point whose tangent lies
-    above f at -g_i. Found by bisection (the tangent line at d, evaluated at g, is monotone in d).
+    lower[i] <= 0 is the largest point whose tangent lies below f at g_i (so that tangent is a
+    lower bound of f on (-inf, g_i]); upper[i] >= 0 the smallest point whose tangent lies above
+    f at -g_i. Solved by bisection in float64 (the tangent line at d, evaluated at g, is
+    monotone in d) and cached, so each grid point is solved once per process.
     """
-    f, df = _FUNCTIONS[name]
-    n = int(_TABLE_LIMIT / _TABLE_STEP) + 5
-    grid = _TABLE_STEP * torch.arange(n, dtype=torch.float64)
 
-    def below(g: Tensor, d: Tensor) -> Tensor:  # tangent at d is <= f at g
-        return df(d) * (g - d) + f(d) <= f(g)
+    size = int(_TABLE_LIMIT / _TABLE_STEP) + 5
 
-    def above(g: Tensor, d: Tensor) -> Tensor:  # tangent at d is >= f at g
-        return df(d) * (g - d) + f(d) >= f(g)
+    def __init__(self, name: str) -> None:
+        self.f, self.df = _FUNCTIONS[name]
+        self.values = {
+            "lower": torch.full((self.size,), float("nan"), dtype=torch.float64),
+            "upper": torch.full((self.size,), float("nan"), dtype=torch.float64),
+        }
 
-    lo = -torch.ones_like(grid)
-    while not bool(below(grid, lo).all()):
-        lo = torch.where(below(grid, lo), lo, 2 * lo)
-    hi = torch.zeros_like(grid)
-    for _ in range(100):
-        mid = (lo + hi) / 2
-        ok = below(grid, mid)
-        lo, hi = torch.where(ok, mid, lo), torch.where(ok, hi, mid)
-    d_lower = lo
+    def _solve(self, which: str, g: Tensor) -> Tensor:
+        f, df = self.f, self.df
+        if which == "lower":  # largest d <= 0 with tangent(d) <= f at g
 
-    lo = torch.zeros_like(grid)
-    hi = torch.ones_like(grid)
-    while not bool(above(-grid, hi).all()):
-        hi = torch.where(above(-grid, hi), hi, 2 * hi)
-    for _ in range(100):
-        mid = (lo + hi) / 2
-        ok = above(-grid, mid)
-        lo, hi = torch.where(ok, lo, mid), torch.where(ok, mid, hi)
-    d_upper = hi
-    return d_lower, d_upper
+            def ok(d: Tensor) -> Tensor:
+                return df(d) * (g - d) + f(d) <= f(g)
+
+            bad, good = torch.zeros_like(g), -torch.ones_like(g)
+        else:  # smallest d >= 0 with tangent(d) >= f at -g
+
+            def ok(d: Tensor) -> Tensor:
+                return df(d) * (-g - d) + f(d) >= f(-g)
+
+            bad, good = torch.zeros_like(g), torch.ones_like(g)
+        while not bool(ok(good).all()):
+            good = torch.where(ok(good), good, 2 * good)
+        for _ in range(64):  # the bracket is at most a few units wide: float64 resolution
+            mid = (bad + good) / 2
+            fine = ok(mid)
+            good, bad = torch.where(fine, mid, good), torch.where(fine, bad, mid)
+        return good
+
+    def lookup(self, which: str, index: Tensor) -> Tensor:
+        """Tangent points for grid indices `index` (any shape/device), float64 on CPU first."""
+        uniq, inverse = torch.unique(index, return_inverse=True)
+        uniq_cpu = uniq.cpu()
+        table = self.values[which]
+        missing = uniq_cpu[torch.isnan(table[uniq_cpu])]
+        if missing.numel():
+            table[missing] = self._solve(which, _TABLE_STEP * missing.to(torch.float64))
+        return table[uniq_cpu].to(index.device)[inverse]
 
 
-_DEVICE_TABLES: dict[tuple[str, torch.device, torch.dtype], tuple[Tensor, Tensor]] = {}
+_TABLES: dict[str, _TangentTable] = {}
 
 
-def _tables_on(name: str, like: Tensor) -> tuple[Tensor, Tensor]:
-    key = (name, like.device, like.dtype)
-    if key not in _DEVICE_TABLES:
-        d_lower, d_upper = _tangent_tables(name)
-        _DEVICE_TABLES[key] = (d_lower.to(like), d_upper.to(like))
-    return _DEVICE_TABLES[key]
-
-
-def _lookup(table: Tensor, bound: Tensor) -> tuple[Tensor, Tensor]:
-    """Table entry for the grid point just above `bound` (>= 0), and whether it is in range."""
+def _lookup(name: str, which: str, bound: Tensor) -> tuple[Tensor, Tensor]:
+    """Tangent point for the grid point just above `bound` (>= 0), and whether it is in range."""
+    table = _TABLES.setdefault(name, _TangentTable(name))
     with torch.no_grad():
         index = (bound / _TABLE_STEP).to(torch.long).clamp(min=0) + 1
-        in_range = index < table.numel()
-        index = index.clamp(max=table.numel() - 1)
-    return table[index], in_range
+        in_range = index < table.size
+        index = index.clamp(max=table.size - 1)
+        values = table.lookup(which, index).to(bound.dtype)
+    return values, in_range
 
 
 def _tanh(x: Tensor) -> Tensor:
@@ -211,9 +215,8 @@ class SShapedOp(ActivationOp):
         mid = (lo + hi) / 2
         neg, pos = hi <= 0, lo >= 0
         both = ~(neg | pos)
-        d_lower_tab, d_upper_tab = _tables_on(self.name, lo)
-        d_l, ok_l = _lookup(d_lower_tab, hi)
-        d_u, ok_u = _lookup(d_upper_tab, -lo)
+        d_l, ok_l = _lookup(self.name, "lower", hi)
+        d_u, ok_u = _lookup(self.name, "upper", -lo)
         with torch.no_grad():
             chord_l = pos | (both & (k < df(lo)))
             chord_u = neg | (both & (k < df(hi)))
