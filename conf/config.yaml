@@ -76,3 +76,63 @@ verify:
     pgd_steps: 8           # signed-gradient refinements of the worst sequence
     step_size: 0.25        # per step, as a fraction of the latent bound
     search_dtype: float32  # witnesses are replayed in verify.dtype before they count
+# ---- perception generator (python -m spvt_rl.fit_generator): the cGAN recipe of the paper --------
+gan:
+  epochs: 100              # paper: 100
+  batch_size: 128          # paper: 128
+  lr: 7.0e-4               # paper: 7e-4 -> 5e-5, cosine
+  lr_min: 5.0e-5
+  beta1: 0.5
+  beta2: 0.999
+  l1_weight: 10.0          # L1 between g(s, E(o, s)) and the real image o (paper: 10)
+  adv_weight: 1.0          # adversarial weight (paper: 1.0)
+  ortho_weight: 1.0e-4     # orthogonal regularisation of the generator (paper: 1e-4)
+  latent_reg_weight: 1.0   # |E(g(s, z), s) - z| keeps g using z (0 disables)
+  loss: bce                # bce (non-saturating) | hinge
+  disc_channels: 16        # discriminator / encoder conv trunk width
+  disc_hidden: 256
+  heldout_fraction: 0.1    # held-out share of the dataset (metrics, PNG, Assumption 1)
+  max_train: null          # cap on training images (null: all)
+  finetune_from: ${oc.select:task.generator_finetune_from,null}   # minicity: lane
+  preview_states: 8        # PNG rows (held-out states)
+  preview_samples: 6       # generated images per state (random z)
+  progress: true
+# ---- Assumption 1 check (python -m spvt_rl.invert) ------------------------------------------------
+invert:
+  latent_dims: null        # null: the generator's; e.g. [2,4,6,8,10,16,32,64] trains one per size
+  restarts: 8              # projected-Adam starts per image (one from the encoder when enabled)
+  steps: 300
+  lr: 0.05
+  encoder_init: true       # first start at the cGAN encoder's E(o, s)
+  max_images: 1000         # held-out images inverted (null: all)
+  chunk: 8192              # (image, start) pairs optimised at once
+  progress: true
+# ---- anchor controller (python -m spvt_rl.pretrain) -----------------------------------------------
+pretrain:
+  method: auto             # auto: imitation when the task has an expert, else ppo
+  n: 30000                 # (true image, expert action) pairs (paper: 30,000)
+  epochs: 200              # paper: 200
+  batch_size: 256          # paper: 256
+  lr: 5.0e-4               # paper: 5e-4
+  weight_decay: 0.0
+  val_fraction: 0.1
+  rollout_episodes: 20     # closed-loop summary on the true camera
+  rollout_steps: 200
+  progress: true
+  ppo:                     # drone (paper appendix table)
+    obs: camera            # camera | generator (g with fresh z per step)
+    num_envs: 8
+    lr: 3.0e-4
+    warmup_frames: 3000    # linear learning-rate warm-up over the first frames
+    frames_per_batch: 2000
+    minibatch_size: 128
+    epochs: 80
+    total_frames: 200000
+    clip_epsilon: 0.2
+    gae_lambda: 0.95
+    gamma: 0.99
+    entropy_coeff: 1.0e-3
+    critic_coeff: 0.5
+    init_scale: 0.3        # initial exploration std (learned, state-independent)
+    max_grad_norm: 0.5
+    critic_hidden: [256, 256]

@@ -127,3 +127,13 @@ def init_orthogonal_(module: nn.Module) -> nn.Module:
                 if sub.bias is not None:
                     sub.bias.zero_()
     return module
+
+
+def _register() -> None:
+    from spvt_rl.models.checkpoint import register_architecture
+
+    register_architecture("projection_discriminator", ConditionalDiscriminator)
+    register_architecture("latent_encoder", LatentEncoder)
+
+
+_register()
