@@ -1,0 +1,433 @@
+"""The true cameras h(s, omega): MuJoCo scenes rendered offscreen, grayscale, area-downsampled.
+
+A `Scene` is one MJCF world (`spvt_rl.tasks.scenes`) that knows how a state places its camera
+and how a perceptual environment omega dresses it (sun, ambient light, sky and haze, surface
+materials and colours, distractor objects, camera-mount jitter). A `Camera` owns one or more
+scenes (the lane task has four towns), renders batches of states with one omega per image,
+converts to grayscale, averages `factor x factor` pixel blocks down to the task's image size,
+adds sensor noise and scales to [-1, 1].
+
+omega is a `TensorDict` with batch size [n]; `Camera.sample_omega` draws it from a
+`torch.Generator`, so images are reproducible from (states, omega). The sensor-noise draw is part
+of omega too (`noise_std`, `noise_seed`), which makes `render(states, omega=omega)` a pure
+function of its inputs.
+
+Speed (Mesa's software rasteriser, 2 cores): shadows and multisampling are off (each costs 2-40x
+per frame); a scene turns a whole batch into per-frame arrays at once (`Scene.plan`, numpy), so
+the per-frame Python work is a handful of array writes; several frames are drawn side by side
+and read back together; static scenery is merged into few meshes (`scenes.mjcf`). Haze is added
+after rendering from the depth buffer (exact per pixel, where OpenGL's per-vertex fog would need
+finely cut geometry).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torch import Tensor
+
+GRAY_WEIGHTS = (0.299, 0.587, 0.114)  # ITU-R BT.601 luma
+HIDDEN_GROUP = 5  # geom group the scenes never draw (hidden distractors cost nothing)
+
+
+# ---- small geometry helpers ---------------------------------------------------------------------
+def euler_matrices(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Body-to-world rotations R = Rz(yaw) Ry(pitch) Rx(roll), [B, 3, 3] (z up, pitch > 0 is
+    nose down), the convention of `spvt_rl.dynamics.rotation`."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    rows = [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def yaw_matrices(yaw: np.ndarray) -> np.ndarray:
+    """Rotations about world z, [..., 3, 3]."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    z, o = np.zeros_like(yaw), np.ones_like(yaw)
+    return np.stack(
+        [np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2
+    )
+
+
+# MuJoCo cameras look along their -z axis with +x right and +y up. A body looks along +x with
+# +z up, so the camera axes in body coordinates are: right = -y_b, up = z_b, back = -x_b.
+_BODY_TO_CAMERA = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def camera_matrices(body_rotation: np.ndarray) -> np.ndarray:
+    """MuJoCo `cam_xmat` rows [B, 9] for cameras looking along their body's +x axis."""
+    return (body_rotation @ _BODY_TO_CAMERA).reshape(-1, 9)
+
+
+def uniform(n: int, lo: float, hi: float, generator: torch.Generator, *shape: int) -> Tensor:
+    """U(lo, hi) draws [n, *shape] from `generator` (float32)."""
+    return lo + (hi - lo) * torch.rand(n, *shape, generator=generator)
+
+
+def log_uniform(n: int, lo: float, hi: float, generator: torch.Generator) -> Tensor:
+    return torch.exp(uniform(n, math.log(lo), math.log(hi), generator))
+
+
+def sun_light(
+    azimuth: np.ndarray, elevation: np.ndarray, intensity: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Direction [B, 3] and colour [B, 3] of a directional sun; low suns are dimmer and warmer."""
+    ce = np.cos(elevation)
+    towards = np.stack([ce * np.cos(azimuth), ce * np.sin(azimuth), np.sin(elevation)], -1)
+    warmth = np.clip(1.0 - elevation / 0.45, 0.0, 1.0)
+    colour = np.stack([np.ones_like(warmth), 1.0 - 0.25 * warmth, 1.0 - 0.5 * warmth], -1)
+    return -towards, colour * intensity[:, None]
+
+
+# ---- per-batch plans ----------------------------------------------------------------------------
+@dataclass
+class Frames:
+    """Everything that changes between frames, for a batch of B frames (numpy, batch first).
+
+    `writes` lists extra (target, ids, values) triples: `target` names an array of
+    `model` or `data` (e.g. "geom_rgba", "geom_xpos"), `values` is [B, len(ids), ...].
+    """
+
+    cam_pos: np.ndarray  # [B, 3]
+    cam_mat: np.ndarray  # [B, 9]
+    fovy: np.ndarray  # [B] degrees
+    light_dir: np.ndarray  # [B, 3]
+    light_diffuse: np.ndarray  # [B, 3]
+    ambient: np.ndarray  # [B]
+    haze: np.ndarray  # [B, 3] sky / haze colour in [0, 1]
+    visibility: np.ndarray  # [B] metres at which the haze is complete
+    writes: list[tuple[str, np.ndarray, np.ndarray]] = field(default_factory=list)
+    resolved: list = field(default_factory=list, repr=False)  # (array, ids, values), internal
+
+    def write(self, target: str, ids: np.ndarray, values: np.ndarray) -> None:
+        self.writes.append((target, np.asarray(ids, dtype=np.int64), values))
+
+
+class Prop:
+    """A rigid group of world geoms (a parked car, a cone) moved together per frame.
+
+    The MJCF builds each prop around the world origin; `Prop` records the parts' poses there so
+    `poses` can place them about other anchors and yaws (written to `data.geom_xpos/xmat`: the
+    scenes never run kinematics, so nothing overwrites them). Hidden props go to a geom group
+    that the scenes do not draw.
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) -> None:
+        if len(ids) == 0:
+            raise ValueError("a prop needs at least one geom")
+        self.ids = np.asarray(ids, dtype=np.int64)
+        self.local_pos = data.geom_xpos[self.ids].copy()  # [G, 3]
+        self.local_mat = data.geom_xmat[self.ids].reshape(-1, 3, 3).copy()  # [G, 3, 3]
+
+    def poses(self, anchor: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Part positions [B, G, 3] and rotations [B, G, 9] for anchors [B, 3] and yaws [B]."""
+        r = yaw_matrices(yaw)  # [B, 3, 3]
+        pos = np.einsum("bij,gj->bgi", r, self.local_pos) + anchor[:, None, :]
+        mat = np.einsum("bij,gjk->bgik", r, self.local_mat).reshape(len(yaw), -1, 9)
+        return pos, mat
+
+
+# ---- scenes ----------------------------------------------------------------------------------------
+class Scene(ABC):
+    """One MuJoCo world plus the rules mapping (state, omega) to a camera pose and a look.
+
+    Subclasses build the MJCF (`build_xml`), draw omega (`sample_omega`, a dict of [n, ...]
+    tensors; all scenes of one `Camera` share the keys) and turn a batch into `Frames` (`plan`).
+    """
+
+    camera_name = "eye"
+
+    def __init__(self) -> None:
+        self.model = mujoco.MjModel.from_xml_string(self.build_xml())
+        self.data = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, self.data)
+        self.cam_id = self.model.camera(self.camera_name).id
+        self.sun_id = self.model.light("sun").id
+        self._names = [self.model.geom(i).name for i in range(self.model.ngeom)]
+        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+        self._option = mujoco.MjvOption()
+        self._option.geomgroup[HIDDEN_GROUP] = 0
+        self._vcam = mujoco.MjvCamera()
+        self._vcam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._vcam.fixedcamid = self.cam_id
+        extent = self.model.stat.extent
+        self.znear = float(self.model.vis.map.znear * extent)
+        self.zfar = float(self.model.vis.map.zfar * extent)
+
+    # -- to implement --------------------------------------------------------------------------
+    @abstractmethod
+    def build_xml(self) -> str:
+        """The scene's MJCF text."""
+
+    @abstractmethod
+    def sample_omega(self, n: int, generator: torch.Generator) -> dict[str, Tensor]:
+        """n perceptual environments (one per image)."""
+
+    @abstractmethod
+    def plan(self, states: np.ndarray, omega: dict[str, np.ndarray]) -> Frames:
+        """Per-frame settings for states [B, d] (float64) and omega (numpy, batch first)."""
+
+    # -- shared pieces -------------------------------------------------------------------------
+    def geom_ids(self, prefix: str) -> np.ndarray:
+        """Ids of the geoms named `<prefix>_<...>`."""
+        ids = [i for i, n in enumerate(self._names) if n.startswith(prefix + "_")]
+        if not ids:
+            raise ValueError(f"{type(self).__name__}: no geoms named {prefix}_*")
+        return np.array(ids, dtype=np.int64)
+
+    def prop(self, prefix: str) -> Prop:
+        return Prop(self.model, self.data, self.geom_ids(prefix))
+
+    def material_id(self, name: str) -> int:
+        return self.model.material(name).id
+
+    def renderer(self, height: int, width: int) -> mujoco.Renderer:
+        key = (height, width)
+        if key not in self._renderers:
+            rend = mujoco.Renderer(self.model, height, width)
+            flags = rend.scene.flags
+            flags[mujoco.mjtRndFlag.mjRND_FOG] = False
+            flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+            flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+            flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
+            self._renderers[key] = rend
+        return self._renderers[key]
+
+    def _resolve(self, writes: list) -> list:
+        """Merge the writes per target array (one fancy assignment per array and frame)."""
+        merged: dict[str, tuple[list, list]] = {}
+        for target, ids, values in writes:
+            ids_list, values_list = merged.setdefault(target, ([], []))
+            ids_list.append(ids)
+            values_list.append(values)
+        out = []
+        for target, (ids_list, values_list) in merged.items():
+            array = getattr(self.model if hasattr(self.model, target) else self.data, target)
+            values = np.concatenate(values_list, axis=1).astype(array.dtype, copy=False)
+            out.append((array, np.concatenate(ids_list), values))
+        return out
+
+    def _apply(self, frames: Frames, i: int) -> None:
+        m, d, c = self.model, self.data, self.cam_id
+        d.cam_xpos[c] = frames.cam_pos[i]
+        d.cam_xmat[c] = frames.cam_mat[i]
+        m.cam_fovy[c] = frames.fovy[i]
+        d.light_xdir[self.sun_id] = frames.light_dir[i]
+        m.light_diffuse[self.sun_id] = frames.light_diffuse[i]
+        m.vis.headlight.ambient[:] = frames.ambient[i]
+        for array, ids, values in frames.resolved:
+            array[ids] = values[i]
+
+    def render_frames(
+        self,
+        states: np.ndarray,
+        omega: dict[str, np.ndarray],
+        height: int,
+        width: int,
+        tiles: int = 1,
+    ) -> np.ndarray:
+        """RGB frames [B, height, width, 3] uint8 for states [B, d] and omega (numpy dict).
+
+        `tiles` frames are drawn side by side into one framebuffer and read back at once.
+        """
+        n = states.shape[0]
+        max_width, max_height = self.model.vis.global_.offwidth, self.model.vis.global_.offheight
+        if width > max_width or height > max_height:
+            raise ValueError(
+                f"{type(self).__name__}: frame {width}x{height} exceeds the offscreen buffer "
+                f"{max_width}x{max_height}"
+            )
+        frames = self.plan(states, omega)
+        frames.resolved = self._resolve(frames.writes)
+        tiles = max(1, min(tiles, n, max_width // width))
+        rend = self.renderer(height, width * tiles)
+        rend._gl_context.make_current()
+        ctx, scn = rend._mjr_context, rend.scene
+        rgb = np.empty((n, height, width, 3), dtype=np.uint8)
+        depth = np.empty((n, height, width), dtype=np.float32)
+        full = mujoco.MjrRect(0, 0, width * tiles, height)
+        buf_rgb = np.empty((height, width * tiles, 3), dtype=np.uint8)
+        buf_depth = np.empty((height, width * tiles), dtype=np.float32)
+        cat = mujoco.mjtCatBit.mjCAT_ALL.value
+        for start in range(0, n, tiles):
+            count = min(tiles, n - start)
+            for t in range(count):
+                self._apply(frames, start + t)
+                mujoco.mjv_updateScene(
+                    self.model, self.data, self._option, None, self._vcam, cat, scn
+                )
+                mujoco.mjr_render(mujoco.MjrRect(t * width, 0, width, height), scn, ctx)
+            mujoco.mjr_readPixels(buf_rgb, buf_depth, full, ctx)
+            for t in range(count):
+                cols = slice(t * width, (t + 1) * width)
+                rgb[start + t] = buf_rgb[::-1, cols]
+                depth[start + t] = buf_depth[::-1, cols]
+        return self._haze(rgb, depth, frames)
+
+    def _haze(self, rgb: np.ndarray, depth: np.ndarray, frames: Frames) -> np.ndarray:
+        """Blend towards the haze colour with the eye-space distance (linear fog); the empty
+        background (the sky) takes the haze colour."""
+        near, far = self.znear, self.zfar
+        # MuJoCo's reversed-Z depth map (as in mujoco.Renderer's depth rendering)
+        c_coef = 0.5 * (far + near) / (far - near) - 0.5
+        d_coef = far * near / (far - near)
+        dist = d_coef / (depth + c_coef)
+        fog = np.clip(dist / frames.visibility[:, None, None], 0.0, 1.0)
+        fog[depth <= 0.0] = 1.0  # nothing drawn: sky
+        haze = frames.haze[:, None, None, :] * 255.0
+        out = rgb * (1.0 - fog[..., None]) + haze * fog[..., None]
+        return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+    def close(self) -> None:
+        for r in self._renderers.values():
+            r.close()
+        self._renderers.clear()
+
+
+# ---- the camera --------------------------------------------------------------------------------------
+OmegaAdvance = Callable[[TensorDict, Tensor, Tensor], TensorDict]
+
+
+class Camera:
+    """The true camera h(s, omega) of a task: images [B, 1, H, W] in [-1, 1].
+
+    Args:
+        scenes: the worlds (same class, same omega keys); `scene_index(states)` picks one per
+            state (default: the first).
+        image_shape: (1, H, W) of the output.
+        factor: render at (H * factor, W * factor) and average factor x factor blocks.
+        noise_std: range of the per-image sensor-noise standard deviation (in [-1, 1] units).
+        advance: how omega evolves along a trajectory (e.g. progress along the road).
+        tiles: frames per framebuffer read.
+    """
+
+    def __init__(
+        self,
+        scenes: Sequence[Scene],
+        image_shape: Sequence[int],
+        *,
+        factor: int = 4,
+        scene_index: Callable[[Tensor], Tensor] | None = None,
+        noise_std: tuple[float, float] = (0.0, 0.03),
+        advance: OmegaAdvance | None = None,
+        tiles: int = 16,
+    ) -> None:
+        if len(image_shape) != 3 or int(image_shape[0]) != 1:
+            raise ValueError(f"camera image_shape must be (1, H, W), got {tuple(image_shape)}")
+        if factor < 1:
+            raise ValueError(f"render factor must be >= 1, got {factor}")
+        if not scenes:
+            raise ValueError("a camera needs at least one scene")
+        self.scenes = list(scenes)
+        self.image_shape = tuple(int(x) for x in image_shape)
+        self.factor = int(factor)
+        self._scene_index = scene_index
+        self.noise_std = (float(noise_std[0]), float(noise_std[1]))
+        self._advance = advance
+        self.tiles = int(tiles)
+
+    @property
+    def render_size(self) -> tuple[int, int]:
+        """(height, width) of the rendered frames before downsampling."""
+        return self.image_shape[1] * self.factor, self.image_shape[2] * self.factor
+
+    # ---- omega ---------------------------------------------------------------------------------
+    def sample_omega(self, n: int, generator: torch.Generator) -> TensorDict:
+        """n perceptual environments: the scene's look plus the sensor-noise draw."""
+        parts = self.scenes[0].sample_omega(n, generator)
+        parts["noise_std"] = uniform(n, *self.noise_std, generator)
+        parts["noise_seed"] = torch.randint(0, 2**62, (n,), generator=generator)
+        return TensorDict(parts, batch_size=[n])
+
+    def advance_omega(self, omega: TensorDict, s: Tensor, s_next: Tensor) -> TensorDict:
+        """omega for the next frame of a trajectory (fresh noise is the caller's job)."""
+        return omega if self._advance is None else self._advance(omega, s, s_next)
+
+    def scene_index(self, states: Tensor) -> Tensor:
+        if self._scene_index is None:
+            return torch.zeros(states.shape[0], dtype=torch.long)
+        idx = self._scene_index(states).long().cpu()
+        if bool(((idx < 0) | (idx >= len(self.scenes))).any()):
+            raise ValueError(f"scene index out of range 0..{len(self.scenes) - 1}")
+        return idx
+
+    # ---- rendering -----------------------------------------------------------------------------
+    def render_rgb(
+        self, states: Tensor, omega: TensorDict, size: tuple[int, int] | None = None
+    ) -> np.ndarray:
+        """RGB frames [B, h, w, 3] uint8 (default: the render size), before sensor noise."""
+        height, width = size or self.render_size
+        if states.ndim != 2:
+            raise ValueError(f"states must be [B, state_dim], got {tuple(states.shape)}")
+        if omega.batch_size != torch.Size([states.shape[0]]):
+            raise ValueError(f"omega batch {tuple(omega.batch_size)} != {states.shape[0]} states")
+        s = states.detach().to("cpu", torch.float64).numpy()
+        om = {k: v.detach().cpu().numpy() for k, v in omega.items()}
+        out = np.empty((s.shape[0], height, width, 3), dtype=np.uint8)
+        idx = self.scene_index(states)
+        for k, scene in enumerate(self.scenes):
+            sel = (idx == k).nonzero().flatten().numpy()
+            if sel.size == 0:
+                continue
+            sub = {key: val[sel] for key, val in om.items()}
+            out[sel] = scene.render_frames(s[sel], sub, height, width, self.tiles)
+        return out
+
+    def render(
+        self,
+        states: Tensor,
+        generator: torch.Generator | None = None,
+        omega: TensorDict | None = None,
+    ) -> Tensor:
+        """Images [B, 1, H, W] in [-1, 1] (float32, on the states' device).
+
+        Either pass `omega` (one per state, e.g. from `sample_omega`) or a `generator` to draw it.
+        """
+        if omega is None:
+            if generator is None:
+                raise ValueError("Camera.render needs a generator or an explicit omega")
+            omega = self.sample_omega(states.shape[0], generator)
+        rgb = self.render_rgb(states, omega)
+        images = self.to_image(torch.from_numpy(rgb))
+        images = self._add_noise(images, omega)
+        return images.to(states.device)
+
+    def to_image(self, rgb: Tensor) -> Tensor:
+        """uint8 RGB [B, h, w, 3] at the render size -> grayscale, area-downsampled, [-1, 1]."""
+        b = rgb.shape[0]
+        _, h, w = self.image_shape
+        f = self.factor
+        weights = torch.tensor(GRAY_WEIGHTS, dtype=torch.float32)
+        gray = rgb.to(torch.float32) @ weights  # [B, h*f, w*f]
+        small = gray.view(b, h, f, w, f).mean(dim=(2, 4))
+        return (small * (2.0 / 255.0) - 1.0).unsqueeze(1)
+
+    def _add_noise(self, images: Tensor, omega: TensorDict) -> Tensor:
+        std = omega["noise_std"].detach().cpu().to(torch.float32)
+        if not bool((std > 0).any()):
+            return images
+        noise = torch.empty_like(images)
+        g = torch.Generator()
+        for i, seed in enumerate(omega["noise_seed"].cpu().tolist()):
+            g.manual_seed(int(seed))
+            noise[i].normal_(generator=g)
+        return (images + std.view(-1, 1, 1, 1) * noise).clamp_(-1.0, 1.0)
+
+    def close(self) -> None:
+        for scene in self.scenes:
+            scene.close()
