@@ -1,0 +1,208 @@
+"""The SPVT safety loss as a TorchRL `LossModule` (paper Eq. L_safety and the sampling score).
+
+For initial states s_i (points), K steps of differentiable reachability through the frozen
+generator, the controller and the task's sound interval dynamics give the step-K state box, and
+the task's safety-score bounds on it [sigma_lo, sigma_hi] (each [B, m]). Then
+
+    L_safety(s_i) = sum_j (|sigma_hi_ij| + |sigma_lo_ij|) / (K - 1)
+    eta(s_i)      = L_safety(s_i) + sum_j max(0, |sigma_hi_ij| - beta_j) + max(0, |sigma_lo_ij| - beta_j)
+
+`loss_safety` is `weight` x the batch mean of L_safety (weight = lambda_2 in the trainers; 1 by
+default, i.e. exactly the paper's quantity). The module reads its states from the input
+TensorDict (key `"state"`, remappable with `set_keys`) and, like TorchRL's prioritised losses,
+also writes `eta` back into it. The output TensorDict holds `loss_safety` plus detached
+diagnostics. It composes with any other TorchRL loss: the optimiser steps on the sum of all
+`loss_*` entries.
+
+Unlike verification, every sample is propagated for all K steps, also after its box became
+unsafe (the loss needs the step-K bounds of the hardest states most). The bound method inside
+the loss (`ibp`, `crown-ibp`, `crown`, `alpha-crown`) is independent of the verifier's.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import dispatch
+from tensordict.utils import NestedKey
+from torch import Tensor, nn
+from torchrl.objectives import LossModule
+
+from spvt_rl.models.closed_loop import PerceptionController
+from spvt_rl.tasks.base import Task
+from spvt_rl.verify.reach import action_bounds, normalise_method
+
+
+def frozen_copy(module: nn.Module) -> nn.Module:
+    """A deep copy in eval mode whose parameters are plain buffers.
+
+    The copy moves with `.to()` and is saved in `state_dict()`, but it has no parameters: no
+    optimiser can pick it up and no gradient can reach it (gradients still flow *through* it).
+    """
+    frozen = copy.deepcopy(module).eval()
+    for sub in frozen.modules():
+        for name, param in list(sub._parameters.items()):
+            if param is None:
+                continue
+            del sub._parameters[name]
+            sub.register_buffer(name, param.detach().clone())
+    return frozen
+
+
+def check_eval_batchnorm(module: nn.Module, what: str) -> None:
+    """Sound, batch-independent bounds need BatchNorm's running statistics (eval mode)."""
+    for sub in module.modules():
+        if isinstance(sub, nn.modules.batchnorm._BatchNorm) and sub.training:
+            raise ValueError(
+                f"{what} has BatchNorm in training mode; bounds need eval mode (running "
+                "statistics): call .eval() on it (its affine parameters still train)"
+            )
+
+
+class SafetyLoss(LossModule):
+    """Differentiable K-step reachability loss; see the module docstring.
+
+    Args:
+        generator: the image generator g(z, condition); a frozen copy is kept.
+        controller: the controller being trained (used as is: its parameters get gradients).
+        task: the `Task` (dynamics, condition, latent box, safety scores, beta).
+        horizon: K (>= 2); settable between calls (`loss.horizon = k`, curriculum).
+        bounds: bound method inside the loss.
+        image_eps: Assumption 1's L-inf epsilon (0: one composed bound pass).
+        weight: factor on `loss_safety` (lambda_2).
+        bound_options: extra keyword arguments for `compute_bounds`.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Input key `state` [B, state_dim]; `eta` is written back under its own key."""
+
+        state: NestedKey = "state"
+        eta: NestedKey = "eta"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    def __init__(
+        self,
+        generator: nn.Module,
+        controller: nn.Module,
+        task: Task,
+        *,
+        horizon: int = 10,
+        bounds: str = "crown-ibp",
+        image_eps: float = 0.0,
+        weight: float = 1.0,
+        bound_options: Mapping[str, Any] | None = None,
+    ) -> None:
+        super().__init__()
+        self.generator = frozen_copy(generator)
+        self.controller = controller
+        self.task = task
+        self.method = normalise_method(bounds)
+        if image_eps < 0:
+            raise ValueError(f"image_eps must be >= 0, got {image_eps}")
+        self.image_eps = float(image_eps)
+        self.weight = float(weight)
+        self.bound_options = dict(bound_options or {})
+        self.horizon = horizon
+        # one persistent composition, so the bound engine traces it once (not every step)
+        self._composed = (PerceptionController(self.generator, controller),)
+        self.register_buffer("beta", torch.as_tensor(task.safety_beta, dtype=torch.float32))
+
+    @property
+    def functional(self) -> bool:
+        return False
+
+    @property
+    def horizon(self) -> int:
+        return self._horizon
+
+    @horizon.setter
+    def horizon(self, value: int) -> None:
+        if int(value) != value or int(value) < 2:
+            raise ValueError(f"the safety-loss horizon K must be an integer >= 2, got {value}")
+        self._horizon = int(value)
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        return [self.tensor_keys.state]
+
+    @property
+    def out_keys(self) -> list[NestedKey]:
+        return ["loss_safety", "safety", "eta", "sigma_lo", "sigma_hi", "verified_steps"]
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        """No value estimator: key changes need no forwarding."""
+
+    def reach_bounds(self, states: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Step-K box (lo, hi) of every point initial state, and the steps verified safe by
+        this loss's own bounds along the way (diagnostic)."""
+        check_eval_batchnorm(self.controller, "the controller")
+        lo = hi = states
+        safe = self.task.box_is_safe(lo, hi)
+        steps = torch.zeros(states.shape[0], dtype=torch.long, device=states.device)
+        for _ in range(self.horizon):
+            a_lo, a_hi = self.action_bounds(lo, hi)
+            lo, hi = self.task.step_bounds(lo, hi, a_lo, a_hi)
+            safe = safe & self.task.box_is_safe(lo, hi).detach()
+            steps = steps + safe.long()
+        return lo, hi, steps
+
+    def action_bounds(self, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+        """Controller-output box over the latent box and the state box [lo, hi]."""
+        if self.image_eps > 0:  # two bound passes (generator, widened image, controller)
+            return action_bounds(
+                self.generator, self.controller, self.task, lo, hi, self.method,
+                self.image_eps, **self.bound_options,
+            )  # fmt: skip
+        from spvt_rl.bounds import compute_bounds
+
+        c_lo, c_hi = self.task.condition_bounds(lo, hi)
+        z_lo, z_hi = self.task.latent_box(lo.shape[0], device=lo.device, dtype=lo.dtype)
+        return compute_bounds(
+            self._composed[0], (z_lo, c_lo), (z_hi, c_hi), method=self.method,
+            **self.bound_options,
+        )  # fmt: skip
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        states = tensordict.get(self.tensor_keys.state, None)
+        if states is None:
+            raise KeyError(
+                f"SafetyLoss reads initial states from {self.tensor_keys.state!r}, which the input "
+                f"TensorDict lacks (keys: {list(tensordict.keys(True, True))}); see set_keys()"
+            )
+        if states.ndim != 2 or states.shape[1] != self.task.state_dim:
+            raise ValueError(
+                f"SafetyLoss expects {self.tensor_keys.state!r} of shape [B, "
+                f"{self.task.state_dim}], got {tuple(states.shape)}"
+            )
+        if not torch.isfinite(states).all():
+            raise ValueError(f"{self.tensor_keys.state!r} contains NaN or infinite states")
+        lo, hi, steps = self.reach_bounds(states)
+        sig_lo, sig_hi = self.task.safety_score_bounds(lo, hi)
+        if not (torch.isfinite(sig_lo).all() and torch.isfinite(sig_hi).all()):
+            raise FloatingPointError("the step-K safety-score bounds are not finite")
+        per_sample = (sig_hi.abs() + sig_lo.abs()).sum(-1) / (self.horizon - 1)
+        beta = self.beta.to(sig_lo.device, sig_lo.dtype)
+        excess = (torch.relu(sig_hi.abs() - beta) + torch.relu(sig_lo.abs() - beta)).sum(-1)
+        eta = (per_sample + excess).detach()
+        tensordict.set(self.tensor_keys.eta, eta)
+        mean = per_sample.mean()
+        return TensorDict(
+            {
+                "loss_safety": self.weight * mean,
+                "safety": mean.detach(),
+                "eta": eta,
+                "sigma_lo": sig_lo.detach(),
+                "sigma_hi": sig_hi.detach(),
+                "verified_steps": steps,
+            },
+            batch_size=[],
+        )
