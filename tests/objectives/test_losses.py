@@ -12,6 +12,15 @@ from spvt_rl.verify.reach import reach
 from tests.objectives.tiny_task import TinyLaneTask, tiny_models
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny matrices: one thread avoids oversubscription on the shared 2-core machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture
 def setup():
     task = TinyLaneTask()

@@ -14,7 +14,7 @@ from spvt_rl.tasks.base import Task
 
 
 class TinyLaneTask(Task):
-    """(d, psi) bicycle, 4x4 images, safe while |d| < 0.8 m; expert = a P-law."""
+    """(d, psi) bicycle (fast: the controller matters within a few steps), 4x4 images, safe while |d| < 0.8 m; expert = a P-law."""
 
     name = "tiny_lane"
     state_names = ("d", "psi")
@@ -25,7 +25,7 @@ class TinyLaneTask(Task):
     latent_bound = 1.0
 
     def __init__(self) -> None:
-        self.dynamics = PathFollowingBicycle(speed=5.0, wheelbase=2.5, dt=0.05)
+        self.dynamics = PathFollowingBicycle(speed=10.0, wheelbase=2.5, dt=0.1)
         self.safety_beta = torch.tensor([0.8])
         self.max_steer = math.radians(30.0)
 

@@ -1,0 +1,305 @@
+"""Supervised SPVT (path following): lambda_1 L_perf + lambda_2 L_safety on adaptive batches.
+
+Per epoch e: K = curriculum.k_at(e); for each batch from the adaptive set (Algorithm 1) one
+Adam step on `loss_perf + loss_safety` (TorchRL loss modules), a cosine learning-rate step, and
+the batch's eta values go back to the adaptive set (S_A refresh, hardest S_0 states offered to
+S_A). After the epoch p moves against the performance target and a checkpoint is written with
+everything needed to continue bit for bit: controller, optimiser, scheduler, S_0/S_A (+ writer
+heap), p, epoch (= curriculum position), the RNG states and the history.
+
+The controller starts from the anchor and stays in eval mode: BatchNorm keeps the anchor's
+running statistics (bounds need them; its affine parameters train), dropout is off. The
+generator is frozen.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torch import nn
+from tqdm.auto import tqdm
+
+from spvt_rl.data.adaptive import AdaptiveTrainingSet, PTarget
+from spvt_rl.loggers import log_scalars
+from spvt_rl.objectives import ImitationLoss, SafetyLoss
+from spvt_rl.tasks.base import Task
+from spvt_rl.trainers.curriculum import Curriculum
+
+StateDraw = Callable[[int, torch.Generator], torch.Tensor]
+
+
+@dataclass
+class SupervisedSettings:
+    """Hyperparameters of supervised SPVT (defaults: the paper's table)."""
+
+    epochs: int = 100
+    batch_size: int = 256
+    batches_per_epoch: int | None = None
+    lr: float = 8e-5
+    lr_final: float = 1e-5
+    weight_decay: float = 0.0
+    max_grad_norm: float = 0.0
+    lambda_perf: float = 0.25
+    lambda_safety: float = 1.0
+    perf_target: str = "expert"
+    bounds: str = "crown-ibp"
+    image_eps: float = 0.0
+    progress: bool = True
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> SupervisedSettings:
+        names = {f.name for f in fields(cls)}
+        s = cls(**{k: values[k] for k in names if k in values and values[k] is not None})
+        if s.epochs < 1 or s.batch_size < 1:
+            raise ValueError(
+                f"need epochs >= 1 and batch_size >= 1, got {s.epochs}, {s.batch_size}"
+            )
+        if s.lr <= 0 or s.lr_final < 0:
+            raise ValueError(f"learning rates must be positive, got {s.lr} -> {s.lr_final}")
+        if s.lambda_perf < 0 or s.lambda_safety < 0:
+            raise ValueError("lambda_perf and lambda_safety must be >= 0")
+        return s
+
+
+@dataclass
+class AdaptiveSettings:
+    """The adaptive training set (Algorithm 1); `enabled=False` samples S_0 uniformly."""
+
+    enabled: bool = True
+    s0_size: int = 30000
+    capacity: int = 4000
+    alpha: float = 1.0
+    p: float = 0.5
+    p_step: float = 0.05
+    p_min: float = 0.0
+    p_max: float = 0.9
+    perf_target: float = 2.0
+    perf_floor: float = 1e-3
+    warmup_epochs: int = 1
+    hard_fraction: float = 0.1
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> AdaptiveSettings:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: values[k] for k in names if k in values and values[k] is not None})
+
+    def build(self, draw: StateDraw, generator: torch.Generator, threshold: float):
+        """The `AdaptiveTrainingSet`; the p rule uses `threshold` as performance target."""
+        return AdaptiveTrainingSet(
+            draw,
+            int(self.s0_size),
+            capacity=int(self.capacity),
+            alpha=float(self.alpha),
+            p=float(self.p) if self.enabled else 0.0,
+            p_rule=PTarget(threshold, self.p_step, self.p_min, self.p_max)
+            if self.enabled
+            else None,
+            warmup_epochs=int(self.warmup_epochs) if self.enabled else 0,
+            hard_fraction=float(self.hard_fraction) if self.enabled else 0.0,
+            generator=generator,
+        )
+
+
+def rng_states(*generators: torch.Generator) -> dict[str, Any]:
+    """Global torch RNG plus the given generators' states (for checkpoints)."""
+    return {"torch": torch.get_rng_state(), "generators": [g.get_state() for g in generators]}
+
+
+def set_rng_states(state: Mapping[str, Any], *generators: torch.Generator) -> None:
+    torch.set_rng_state(state["torch"])
+    for g, s in zip(generators, state["generators"], strict=True):
+        g.set_state(s)
+
+
+def save_atomic(payload: Mapping[str, Any], path: Path) -> None:
+    """torch.save to a temporary sibling, then rename (a killed write never looks complete)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(dict(payload), tmp)
+    tmp.replace(path)
+
+
+class SupervisedSPVT:
+    """The supervised SPVT loop; `fit()` returns the trained controller (eval mode)."""
+
+    def __init__(
+        self,
+        task: Task,
+        generator: nn.Module,
+        anchor: nn.Module,
+        settings: SupervisedSettings,
+        adaptive: AdaptiveSettings,
+        curriculum: Curriculum,
+        draw_states: StateDraw,
+        *,
+        seed: int = 0,
+        checkpoint: Path | None = None,
+        logger: Any | None = None,
+        bound_options: Mapping[str, Any] | None = None,
+    ) -> None:
+        self.task = task
+        self.settings = settings
+        self.curriculum = curriculum
+        self.checkpoint = checkpoint
+        self.logger = logger
+        self.controller = copy.deepcopy(anchor).eval()
+        for p in self.controller.parameters():
+            p.requires_grad_(True)
+        self.data_rng = torch.Generator().manual_seed(int(seed))
+        self.latent_rng = torch.Generator().manual_seed(int(seed) + 1)
+        self.imitation = ImitationLoss(
+            generator, self.controller, task, target=settings.perf_target, anchor=anchor,
+            weight=settings.lambda_perf, generator_rng=self.latent_rng,
+        )  # fmt: skip
+        self.safety = SafetyLoss(
+            generator, self.controller, task, horizon=curriculum.k_at(0),
+            bounds=settings.bounds, image_eps=settings.image_eps,
+            weight=settings.lambda_safety, bound_options=bound_options,
+        )  # fmt: skip
+        self.perf_threshold = self._performance_threshold(adaptive, draw_states, anchor)
+        self.data = adaptive.build(draw_states, self.data_rng, self.perf_threshold)
+        self.batches_per_epoch = int(
+            settings.batches_per_epoch or max(1, adaptive.s0_size // settings.batch_size)
+        )
+        self.optimizer = torch.optim.Adam(
+            self.controller.parameters(), lr=settings.lr, weight_decay=settings.weight_decay
+        )
+        total = settings.epochs * self.batches_per_epoch
+        self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
+            self.optimizer, T_max=max(1, total), eta_min=settings.lr_final
+        )
+        self.epoch = 0
+        self.history: list[dict[str, float]] = []
+
+    def _performance_threshold(
+        self, adaptive: AdaptiveSettings, draw: StateDraw, anchor: nn.Module
+    ) -> float:
+        """p-rule target: perf_target x the anchor's own L_perf (at least perf_floor)."""
+        g = torch.Generator().manual_seed(12345)
+        states = draw(min(1024, max(64, adaptive.s0_size)), g)
+        probe = ImitationLoss(
+            self.imitation.generator, anchor, self.task, target=self.settings.perf_target,
+            anchor=anchor, generator_rng=torch.Generator().manual_seed(1),
+        )  # fmt: skip
+        with torch.no_grad():
+            base = float(probe(TensorDict({"state": states}, [states.shape[0]]))["perf_mse"])
+        self.anchor_perf_mse = base
+        return max(adaptive.perf_target * base, adaptive.perf_floor)
+
+    # ---- checkpoints -------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "epoch": self.epoch,
+            "controller": self.controller.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "data": self.data.state_dict(),
+            "rng": rng_states(self.latent_rng),
+            "history": list(self.history),
+            "perf_threshold": self.perf_threshold,
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.controller.load_state_dict(state["controller"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.data.load_state_dict(state["data"])  # also restores data_rng (shared by S_A)
+        set_rng_states(state["rng"], self.latent_rng)
+        self.history = [dict(h) for h in state["history"]]
+        self.perf_threshold = float(state["perf_threshold"])
+        self.epoch = int(state["epoch"])
+
+    def resume_from(self, path: Path) -> bool:
+        """Load `path` when it exists; True if training continues from it."""
+        if not path.is_file():
+            return False
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        if state.get("kind") != "supervised-spvt":
+            raise ValueError(f"{path} is not a supervised SPVT checkpoint")
+        try:
+            self.load_state_dict(state["trainer"])
+        except (RuntimeError, KeyError, ValueError) as err:
+            raise ValueError(
+                f"checkpoint {path} does not match this run's controller/config: {err}"
+            ) from err
+        return True
+
+    def save(self) -> None:
+        if self.checkpoint is not None:
+            save_atomic({"kind": "supervised-spvt", "trainer": self.state_dict()}, self.checkpoint)
+
+    # ---- training ----------------------------------------------------------------------------
+    def train_epoch(self) -> dict[str, float]:
+        s = self.settings
+        k = self.curriculum.k_at(self.epoch)
+        self.safety.horizon = k
+        sums: dict[str, float] = {}
+        verified = 0
+        seen = 0
+        t0 = time.perf_counter()
+        bar = tqdm(
+            range(self.batches_per_epoch), desc=f"epoch {self.epoch + 1} (K={k})",
+            leave=False, disable=not s.progress, unit="batch",
+        )  # fmt: skip
+        for _ in bar:
+            batch = self.data.sample(s.batch_size)
+            td = TensorDict({"state": batch.get("state")}, batch_size=batch.batch_size)
+            losses = self.safety(td).update(self.imitation(td))
+            total = sum(v for key, v in losses.items() if key.startswith("loss_"))
+            if not torch.isfinite(total):
+                raise FloatingPointError(f"SPVT loss is not finite at epoch {self.epoch + 1}")
+            self.optimizer.zero_grad(set_to_none=True)
+            total.backward()
+            if s.max_grad_norm > 0:
+                torch.nn.utils.clip_grad_norm_(self.controller.parameters(), s.max_grad_norm)
+            self.optimizer.step()
+            self.scheduler.step()
+            self.data.update(batch, td.get("eta"))
+            for key in ("loss_safety", "loss_perf", "safety", "perf_mse"):
+                sums[key] = sums.get(key, 0.0) + float(losses[key].detach())
+            verified += int((losses["verified_steps"] >= k).sum())
+            seen += batch.shape[0]
+            bar.set_postfix(
+                safety=f"{float(losses['safety']):.4f}", mse=f"{float(losses['perf_mse']):.2e}"
+            )
+        n = self.batches_per_epoch
+        metrics = {key: v / n for key, v in sums.items()}
+        p_used = self.data.p
+        self.data.end_epoch(perf_loss=metrics["perf_mse"])
+        metrics.update(
+            epoch=self.epoch + 1, K=k, p=p_used, hard_states=self.data.hard_size,
+            train_verified_fraction=verified / max(1, seen),
+            lr=self.optimizer.param_groups[0]["lr"], seconds=time.perf_counter() - t0,
+        )  # fmt: skip
+        self.epoch += 1
+        return metrics
+
+    def fit(self, stop_after: int | None = None) -> nn.Module:
+        """Train to `settings.epochs` (or stop after `stop_after` more epochs: interruption)."""
+        bar = tqdm(
+            total=self.settings.epochs, initial=self.epoch, desc="SPVT epochs",
+            disable=not self.settings.progress, unit="epoch",
+        )  # fmt: skip
+        done = 0
+        while self.epoch < self.settings.epochs:
+            if stop_after is not None and done >= stop_after:
+                break
+            metrics = self.train_epoch()
+            self.history.append(metrics)
+            log_scalars(self.logger, metrics, step=int(metrics["epoch"]), prefix="spvt/")
+            self.save()
+            bar.update(1)
+            bar.set_postfix(
+                K=metrics["K"], safety=f"{metrics['safety']:.4f}",
+                mse=f"{metrics['perf_mse']:.2e}", p=f"{metrics['p']:.2f}",
+            )  # fmt: skip
+            done += 1
+        bar.close()
+        return self.controller.eval()
