@@ -41,11 +41,15 @@ train:
   resume: false            # true: continue this config's checkpoint; or a checkpoint path
   spv: true                # after training, SPV of anchor and trained controller (same states)
   spv_seed: 2024           # SPV initial states: own seeded stream, disjoint from training states
+  stop_after: null         # stop after this many epochs/updates (resume later)
+  threads: null            # torch CPU threads (null: torch's default)
+  progress: true
 loss:
   bounds: crown-ibp        # bound method inside the safety loss: ibp | crown-ibp | crown
   lambda_perf: 0.25        # lambda_1 (paper: 0.25)
   lambda_safety: 1.0       # lambda_2 (paper: 1.0)
   perf_target: expert      # imitation target: expert (task.expert_output) | anchor
+  bound_options: {}        # extra compute_bounds options inside the loss
 adaptive:
   enabled: true            # false: plain uniform batches from S_0 (the ablation without ATD)
   s0_size: 30000           # |S_0| (paper: 30,000 training states)
@@ -55,7 +59,8 @@ adaptive:
   p_step: 0.05             # per-epoch move of p (paper: 0.05)
   p_min: 0.0
   p_max: 0.9
-  perf_target: 2.0         # p rule target: imitation MSE above perf_target x the anchor's -> p down
+  perf_target: 2.0         # p rule: L_perf above perf_target x the anchor's L_perf -> p down
+  perf_floor: 1.0e-3       # ... but never a target below this MSE
   warmup_epochs: 1         # epochs that only fill S_A (batches all from S_0)
   hard_fraction: 0.1       # m: share of each batch's S_0 states offered to S_A
 # ---- SPV verification (python -m spvt_rl.verify; also run_spv after training) --------------------
@@ -70,6 +75,7 @@ verify:
   chunk_size: 1000         # initial states per reach/falsify batch
   seed: ${seed}
   progress: true
+  threads: null            # torch.set_num_threads for this command (null: torch's default)
   falsify:
     enabled: true
     samples: 8             # random latent sequences per state (half of them box corners)

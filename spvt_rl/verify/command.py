@@ -327,6 +327,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
     """Hydra command body: see the module docstring and `conf/config.yaml: verify`."""
     vcfg = cfg.verify
     t_start = time.perf_counter()
+    if vcfg.get("threads"):
+        torch.set_num_threads(int(vcfg.threads))
     task = make_task(cfg.task)
     specs = list(vcfg.get("controllers") or [])
     need_anchor = not specs or ANCHOR in [str(s).strip() for s in specs]
@@ -369,6 +371,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
             "initial states": source,
             "controllers": ", ".join(controllers),
             "bound options": bounds_cfg or "defaults",
+            "torch threads": torch.get_num_threads(),
         },
     )
     total = time.perf_counter() - t_start

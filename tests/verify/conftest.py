@@ -74,6 +74,22 @@ def make_toy_models(seed: int = 0, dtype: torch.dtype = torch.float64):
     return gen.to(dtype).eval(), ctrl.to(dtype).eval()
 
 
+def latent_steered_models():
+    """Networks whose steering is set by z alone: a = tanh(3 tanh(sum z)) (nearly +-1 at the
+    box corners, ~0 for typical random z), so only a search finds the worst sequence."""
+    gen = MLPGenerator(3, 2, (1, 4, 4), hidden=())
+    ctrl = MLPController((1, 4, 4), 1, hidden=())
+    with torch.no_grad():
+        lin = gen.model[0]
+        lin.weight.zero_()
+        lin.weight[:, :3] = 1.0
+        lin.bias.zero_()
+        out = ctrl.network[0]
+        out.weight.fill_(3.0 / 16)
+        out.bias.zero_()
+    return gen.to(torch.float64).eval(), ctrl.to(torch.float64).eval()
+
+
 @pytest.fixture
 def toy_task() -> ToyLaneTask:
     return ToyLaneTask()
@@ -82,3 +98,8 @@ def toy_task() -> ToyLaneTask:
 @pytest.fixture
 def toy_models():
     return make_toy_models()
+
+
+@pytest.fixture
+def steered_models():
+    return latent_steered_models()

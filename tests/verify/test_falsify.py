@@ -8,28 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from spvt_rl.models.controller import MLPController
-from spvt_rl.models.generator import MLPGenerator
 from spvt_rl.verify import command
 from spvt_rl.verify.falsify import SoundnessError, check_disjoint, falsify, rollout
 
 F64 = torch.float64
-
-
-def latent_steered_models():
-    """Networks whose steering is set by z alone: a = tanh(3 tanh(sum z)) (nearly +-1 at the
-    box corners, ~0 for typical random z), so only a search finds the worst sequence."""
-    gen = MLPGenerator(3, 2, (1, 4, 4), hidden=())
-    ctrl = MLPController((1, 4, 4), 1, hidden=())
-    with torch.no_grad():
-        lin = gen.model[0]
-        lin.weight.zero_()
-        lin.weight[:, :3] = 1.0
-        lin.bias.zero_()
-        out = ctrl.network[0]
-        out.weight.fill_(3.0 / 16)
-        out.bias.zero_()
-    return gen.to(F64).eval(), ctrl.to(F64).eval()
 
 
 def test_certain_violations_are_found_and_witnesses_replay(toy_task, toy_models):
@@ -44,8 +26,8 @@ def test_certain_violations_are_found_and_witnesses_replay(toy_task, toy_models)
     assert torch.isnan(res.witnesses[:, 2]).all()
 
 
-def test_gradient_search_finds_what_random_sampling_misses(toy_task):
-    gen, ctrl = latent_steered_models()
+def test_gradient_search_finds_what_random_sampling_misses(toy_task, steered_models):
+    gen, ctrl = steered_models
     s0 = torch.tensor([[0.55, 0.0], [-0.55, 0.0]], dtype=F64)
     lucky = falsify(gen, ctrl, toy_task, s0, K=10, samples=1, pgd_steps=0, seed=3)
     searched = falsify(gen, ctrl, toy_task, s0, K=10, samples=1, pgd_steps=6, seed=3)
@@ -59,8 +41,8 @@ def test_gradient_search_finds_what_random_sampling_misses(toy_task):
     assert (margins.min(dim=0).values < 0).all()
 
 
-def test_search_dtype_witnesses_are_replayed_in_the_checking_dtype(toy_task):
-    gen, ctrl = latent_steered_models()
+def test_search_dtype_witnesses_are_replayed_in_the_checking_dtype(toy_task, steered_models):
+    gen, ctrl = steered_models
     s0 = torch.tensor([[0.55, 0.0]], dtype=F64)
     res = falsify(gen, ctrl, toy_task, s0, K=10, samples=2, pgd_steps=6, search_dtype=torch.float32)
     assert res.witnesses.dtype == F64 and res.first_unsafe.item() > 0
@@ -77,11 +59,11 @@ def test_disjointness_check_fires_on_a_wrong_verification_result():
 
 
 def test_run_spv_fails_loudly_when_verification_claims_a_falsified_state(
-    toy_task, monkeypatch, tmp_path
+    toy_task, steered_models, monkeypatch, tmp_path
 ):
     """Feed the command a deliberately wrong verifier (every state 'verified' for all K): the
     falsifier's witnesses contradict it and run_spv raises after writing its files."""
-    gen, ctrl = latent_steered_models()
+    gen, ctrl = steered_models
     states = torch.tensor([[0.55, 0.0], [0.0, 0.0], [0.79, 0.1]], dtype=F64)
     K = 10
 
@@ -97,8 +79,8 @@ def test_run_spv_fails_loudly_when_verification_claims_a_falsified_state(
     assert "SOUNDNESS BUG" in (tmp_path / "summary.md").read_text()
 
 
-def test_safe_states_are_not_falsified(toy_task):
-    gen, ctrl = latent_steered_models()
+def test_safe_states_are_not_falsified(toy_task, steered_models):
+    gen, ctrl = steered_models
     s0 = torch.tensor([[0.0, 0.0], [0.1, -math.radians(2)]], dtype=F64)
     res = falsify(gen, ctrl, toy_task, s0, K=3, samples=8, pgd_steps=8)
     assert (res.first_unsafe < 0).all()
