@@ -37,6 +37,7 @@ from tensordict import TensorDict
 from torch import Tensor
 
 GRAY_WEIGHTS = (0.299, 0.587, 0.114)  # ITU-R BT.601 luma
+_GRAY = np.array(GRAY_WEIGHTS, dtype=np.float32)
 HIDDEN_GROUP = 5  # geom group the scenes never draw (hidden distractors cost nothing)
 
 
@@ -94,6 +95,56 @@ def sun_light(
     return -towards, colour * intensity[:, None]
 
 
+def sample_look(
+    n: int,
+    generator: torch.Generator,
+    *,
+    sun_elevation: tuple[float, float],
+    sun_intensity: tuple[float, float],
+    ambient: tuple[float, float],
+    visibility: tuple[float, float],
+    sky_brightness: tuple[float, float],
+) -> dict[str, Tensor]:
+    """The time-of-day part of omega: sun [n, 3] (azimuth, elevation, intensity), ambient [n],
+    sky / haze colour [n, 3] (grey to blue) and visibility [n] (log-uniform, metres)."""
+    g = generator
+    sun = torch.stack(
+        [
+            uniform(n, 0.0, 2 * math.pi, g),
+            uniform(n, *sun_elevation, g),
+            uniform(n, *sun_intensity, g),
+        ],
+        dim=1,
+    )
+    brightness = uniform(n, *sky_brightness, g)
+    blueness = uniform(n, 0.0, 1.0, g)
+    sky = torch.stack(
+        [1.0 - 0.35 * blueness, 1.0 - 0.15 * blueness, torch.ones(n)], dim=1
+    ) * brightness.unsqueeze(1)
+    return {
+        "sun": sun,
+        "ambient": uniform(n, *ambient, g),
+        "sky": sky,
+        "visibility": log_uniform(n, *visibility, g),
+    }
+
+
+def look_frames(omega: dict[str, np.ndarray], pos: np.ndarray, rot: np.ndarray) -> Frames:
+    """`Frames` for camera positions [B, 3], body rotations [B, 3, 3] and omega's look keys."""
+    sun = omega["sun"].astype(np.float64)
+    light_dir, light_colour = sun_light(sun[:, 0], sun[:, 1], sun[:, 2])
+    return Frames(
+        cam_pos=pos,
+        cam_mat=camera_matrices(rot),
+        fovy=omega["fov"].astype(np.float64),
+        light_dir=light_dir,
+        light_diffuse=light_colour,
+        ambient=omega["ambient"].astype(np.float64),
+        haze=omega["sky"].astype(np.float64),
+        visibility=omega["visibility"].astype(np.float64),
+    )
+
+
 # ---- per-batch plans ----------------------------------------------------------------------------
 @dataclass
 class Frames:
@@ -114,8 +165,12 @@ class Frames:
     writes: list[tuple[str, np.ndarray, np.ndarray]] = field(default_factory=list)
     resolved: list = field(default_factory=list, repr=False)  # (array, ids, values), internal
 
-    def write(self, target: str, ids: np.ndarray, values: np.ndarray) -> None:
-        self.writes.append((target, np.asarray(ids, dtype=np.int64), values))
+    def write(self, target: str, ids: np.ndarray | Sequence[int], values: np.ndarray) -> None:
+        """Set `target[ids]` per frame; `values` [B, 1 or len(ids), ...] (broadcast)."""
+        ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+        values = np.asarray(values)
+        shape = (values.shape[0], len(ids), *values.shape[2:])
+        self.writes.append((target, ids, np.broadcast_to(values, shape)))
 
 
 class Prop:
@@ -183,10 +238,10 @@ class Scene(ABC):
         """Per-frame settings for states [B, d] (float64) and omega (numpy, batch first)."""
 
     # -- shared pieces -------------------------------------------------------------------------
-    def geom_ids(self, prefix: str) -> np.ndarray:
-        """Ids of the geoms named `<prefix>_<...>`."""
+    def geom_ids(self, prefix: str, required: bool = True) -> np.ndarray:
+        """Ids of the geoms named `<prefix>_<...>` (an error when none and `required`)."""
         ids = [i for i, n in enumerate(self._names) if n.startswith(prefix + "_")]
-        if not ids:
+        if not ids and required:
             raise ValueError(f"{type(self).__name__}: no geoms named {prefix}_*")
         return np.array(ids, dtype=np.int64)
 
@@ -240,8 +295,11 @@ class Scene(ABC):
         height: int,
         width: int,
         tiles: int = 1,
+        gray: bool = False,
     ) -> np.ndarray:
-        """RGB frames [B, height, width, 3] uint8 for states [B, d] and omega (numpy dict).
+        """Frames for states [B, d] and omega (numpy dict): RGB [B, height, width, 3] uint8, or
+        with `gray` luma [B, height, width] float32 in [0, 255] (haze blended in gray, which
+        equals the luma of the blended colour since both are linear).
 
         `tiles` frames are drawn side by side into one framebuffer and read back at once.
         """
@@ -254,13 +312,12 @@ class Scene(ABC):
             )
         frames = self.plan(states, omega)
         frames.resolved = self._resolve(frames.writes)
-        tiles = max(1, min(tiles, n, max_width // width))
+        tiles = max(1, min(tiles, max_width // width))  # one renderer per frame size
         rend = self.renderer(height, width * tiles)
         rend._gl_context.make_current()
         ctx, scn = rend._mjr_context, rend.scene
         rgb = np.empty((n, height, width, 3), dtype=np.uint8)
         depth = np.empty((n, height, width), dtype=np.float32)
-        full = mujoco.MjrRect(0, 0, width * tiles, height)
         buf_rgb = np.empty((height, width * tiles, 3), dtype=np.uint8)
         buf_depth = np.empty((height, width * tiles), dtype=np.float32)
         cat = mujoco.mjtCatBit.mjCAT_ALL.value
@@ -272,26 +329,39 @@ class Scene(ABC):
                     self.model, self.data, self._option, None, self._vcam, cat, scn
                 )
                 mujoco.mjr_render(mujoco.MjrRect(t * width, 0, width, height), scn, ctx)
-            mujoco.mjr_readPixels(buf_rgb, buf_depth, full, ctx)
+            if count < tiles:  # the last, partial read needs buffers of its own size
+                buf_rgb = np.empty((height, width * count, 3), dtype=np.uint8)
+                buf_depth = np.empty((height, width * count), dtype=np.float32)
+            used = mujoco.MjrRect(0, 0, width * count, height)
+            mujoco.mjr_readPixels(buf_rgb, buf_depth, used, ctx)
             for t in range(count):
                 cols = slice(t * width, (t + 1) * width)
                 rgb[start + t] = buf_rgb[::-1, cols]
                 depth[start + t] = buf_depth[::-1, cols]
-        return self._haze(rgb, depth, frames)
+        fog = self._fog(depth, frames)
+        if gray:
+            luma = rgb.astype(np.float32) @ _GRAY
+            haze = (frames.haze.astype(np.float32) @ _GRAY * 255.0)[:, None, None]
+            luma += (haze - luma) * fog
+            return luma
+        haze = (frames.haze.astype(np.float32) * 255.0)[:, None, None, :]
+        out = rgb.astype(np.float32)
+        out += (haze - out) * fog[..., None]
+        return (out + 0.5).astype(np.uint8)
 
-    def _haze(self, rgb: np.ndarray, depth: np.ndarray, frames: Frames) -> np.ndarray:
-        """Blend towards the haze colour with the eye-space distance (linear fog); the empty
-        background (the sky) takes the haze colour."""
+    def _fog(self, depth: np.ndarray, frames: Frames) -> np.ndarray:
+        """Haze weight per pixel [B, h, w]: eye-space distance / visibility, clipped to 1 (linear
+        fog); the empty background (the sky) gets 1."""
         near, far = self.znear, self.zfar
         # MuJoCo's reversed-Z depth map (as in mujoco.Renderer's depth rendering)
-        c_coef = 0.5 * (far + near) / (far - near) - 0.5
-        d_coef = far * near / (far - near)
-        dist = d_coef / (depth + c_coef)
-        fog = np.clip(dist / frames.visibility[:, None, None], 0.0, 1.0)
-        fog[depth <= 0.0] = 1.0  # nothing drawn: sky
-        haze = frames.haze[:, None, None, :] * 255.0
-        out = rgb * (1.0 - fog[..., None]) + haze * fog[..., None]
-        return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+        c_coef = np.float32(0.5 * (far + near) / (far - near) - 0.5)
+        d_coef = np.float32(far * near / (far - near))
+        inv_vis = (1.0 / frames.visibility).astype(np.float32)[:, None, None]
+        fog = d_coef / (depth + c_coef)
+        fog *= inv_vis
+        np.minimum(fog, np.float32(1.0), out=fog)
+        fog[depth <= 0.0] = 1.0
+        return fog
 
     def close(self) -> None:
         for r in self._renderers.values():
@@ -371,21 +441,31 @@ class Camera:
         self, states: Tensor, omega: TensorDict, size: tuple[int, int] | None = None
     ) -> np.ndarray:
         """RGB frames [B, h, w, 3] uint8 (default: the render size), before sensor noise."""
-        height, width = size or self.render_size
+        return self._frames(states, omega, size or self.render_size, gray=False)
+
+    def render_gray(self, states: Tensor, omega: TensorDict) -> np.ndarray:
+        """Luma frames [B, h, w] float32 in [0, 255] at the render size, before noise."""
+        return self._frames(states, omega, self.render_size, gray=True)
+
+    def _frames(
+        self, states: Tensor, omega: TensorDict, size: tuple[int, int], gray: bool
+    ) -> np.ndarray:
+        height, width = size
         if states.ndim != 2:
             raise ValueError(f"states must be [B, state_dim], got {tuple(states.shape)}")
         if omega.batch_size != torch.Size([states.shape[0]]):
             raise ValueError(f"omega batch {tuple(omega.batch_size)} != {states.shape[0]} states")
         s = states.detach().to("cpu", torch.float64).numpy()
         om = {k: v.detach().cpu().numpy() for k, v in omega.items()}
-        out = np.empty((s.shape[0], height, width, 3), dtype=np.uint8)
+        shape = (s.shape[0], height, width) if gray else (s.shape[0], height, width, 3)
+        out = np.empty(shape, dtype=np.float32 if gray else np.uint8)
         idx = self.scene_index(states)
         for k, scene in enumerate(self.scenes):
             sel = (idx == k).nonzero().flatten().numpy()
             if sel.size == 0:
                 continue
             sub = {key: val[sel] for key, val in om.items()}
-            out[sel] = scene.render_frames(s[sel], sub, height, width, self.tiles)
+            out[sel] = scene.render_frames(s[sel], sub, height, width, self.tiles, gray=gray)
         return out
 
     def render(
@@ -402,20 +482,23 @@ class Camera:
             if generator is None:
                 raise ValueError("Camera.render needs a generator or an explicit omega")
             omega = self.sample_omega(states.shape[0], generator)
-        rgb = self.render_rgb(states, omega)
-        images = self.to_image(torch.from_numpy(rgb))
+        images = self.downsample(self.render_gray(states, omega))
         images = self._add_noise(images, omega)
         return images.to(states.device)
 
-    def to_image(self, rgb: Tensor) -> Tensor:
-        """uint8 RGB [B, h, w, 3] at the render size -> grayscale, area-downsampled, [-1, 1]."""
-        b = rgb.shape[0]
+    def downsample(self, luma: np.ndarray) -> Tensor:
+        """Luma [B, h*f, w*f] in [0, 255] -> area averages of f x f blocks in [-1, 1],
+        [B, 1, h, w] float32."""
+        b = luma.shape[0]
         _, h, w = self.image_shape
         f = self.factor
-        weights = torch.tensor(GRAY_WEIGHTS, dtype=torch.float32)
-        gray = rgb.to(torch.float32) @ weights  # [B, h*f, w*f]
-        small = gray.view(b, h, f, w, f).mean(dim=(2, 4))
-        return (small * (2.0 / 255.0) - 1.0).unsqueeze(1)
+        small = luma.reshape(b, h, f, w, f).mean(axis=(2, 4), dtype=np.float32)
+        return torch.from_numpy(small * np.float32(2.0 / 255.0) - np.float32(1.0)).unsqueeze(1)
+
+    def to_image(self, rgb: np.ndarray) -> Tensor:
+        """uint8 RGB [B, h*f, w*f, 3] -> grayscale, area-downsampled, [-1, 1] (e.g. a user's
+        higher-resolution frames)."""
+        return self.downsample(np.asarray(rgb).astype(np.float32) @ _GRAY)
 
     def _add_noise(self, images: Tensor, omega: TensorDict) -> Tensor:
         std = omega["noise_std"].detach().cpu().to(torch.float32)

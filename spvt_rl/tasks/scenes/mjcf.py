@@ -159,7 +159,7 @@ class Mjcf:
             pos="0 0 100",
             dir="0.3 0.2 -1",
             diffuse="0.7 0.7 0.7",
-            specular="0.1 0.1 0.1",
+            specular="0 0 0",
             ambient="0 0 0",
         )
 
@@ -259,6 +259,24 @@ class MeshBatch:
         pts = [tuple(float(c) for c in p) for p in loop]
         n = _normal(pts) if normal is None else _unit(normal)
         self._fan(pts, [n] * len(pts), n)
+
+    def textured_polygon(self, loop: Sequence[Vec], inside: Vec, tex_size: float = 1.0) -> None:
+        """A planar convex polygon facing away from `inside`, with texture coordinates along
+        its own plane."""
+        pts = [tuple(float(c) for c in p) for p in loop]
+        n = _normal(pts)
+        if _dot(n, _sub(pts[0], inside)) < 0:
+            n = (-n[0], -n[1], -n[2])
+        e1 = _unit(_sub(pts[1], pts[0]))
+        e2 = _cross(n, e1)
+        uv = [
+            (_dot(_sub(p, pts[0]), e1) / tex_size, _dot(_sub(p, pts[0]), e2) / tex_size)
+            for p in pts
+        ]
+        base = len(self.vertices)
+        self._fan(pts, [n] * len(pts), n)
+        self.texcoords += uv
+        assert len(self.texcoords) == base + len(pts)
 
     def grid(
         self, xs: Sequence[float], ys: Sequence[float], z: float, tex_size: float = 10.0

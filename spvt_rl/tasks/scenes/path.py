@@ -31,10 +31,9 @@ from spvt_rl.tasks.render import (
     Frames,
     Prop,
     Scene,
-    camera_matrices,
     euler_matrices,
-    log_uniform,
-    sun_light,
+    look_frames,
+    sample_look,
     uniform,
 )
 
@@ -133,19 +132,15 @@ class PathScene(Scene):
     # ---- omega ---------------------------------------------------------------------------------
     def sample_omega(self, n: int, generator: torch.Generator) -> dict[str, Tensor]:
         g = generator
-        sun = torch.stack(
-            [
-                uniform(n, 0.0, 2 * math.pi, g),
-                uniform(n, *self.sun_elevation, g),
-                uniform(n, *self.sun_intensity, g),
-            ],
-            dim=1,
+        look = sample_look(
+            n,
+            g,
+            sun_elevation=self.sun_elevation,
+            sun_intensity=self.sun_intensity,
+            ambient=self.ambient,
+            visibility=self.visibility,
+            sky_brightness=self.sky_brightness,
         )
-        brightness = uniform(n, *self.sky_brightness, g)
-        blueness = uniform(n, 0.0, 1.0, g)
-        sky = torch.stack(
-            [1.0 - 0.35 * blueness, 1.0 - 0.15 * blueness, torch.ones(n)], dim=1
-        ) * brightness.unsqueeze(1)
         jitter = torch.cat(
             [
                 uniform(n, -self.jitter_pos, self.jitter_pos, g, 3),
@@ -155,10 +150,7 @@ class PathScene(Scene):
         )
         return {
             "progress": uniform(n, 0.0, self.wrap, g),
-            "sun": sun,
-            "ambient": uniform(n, *self.ambient, g),
-            "sky": sky,
-            "visibility": log_uniform(n, *self.visibility, g),
+            **look,
             "jitter": jitter,
             "fov": uniform(n, *self.fovy, g),
             "surface": torch.rand(n, N_SURFACE, generator=g),
@@ -180,18 +172,7 @@ class PathScene(Scene):
             axis=1,
         )
         rot = euler_matrices(jit[:, 3], self.camera_tilt + jit[:, 4], psi + jit[:, 5])
-        sun = omega["sun"].astype(np.float64)
-        light_dir, light_colour = sun_light(sun[:, 0], sun[:, 1], sun[:, 2])
-        frames = Frames(
-            cam_pos=pos,
-            cam_mat=camera_matrices(rot),
-            fovy=omega["fov"].astype(np.float64),
-            light_dir=light_dir,
-            light_diffuse=light_colour,
-            ambient=omega["ambient"].astype(np.float64),
-            haze=omega["sky"].astype(np.float64),
-            visibility=omega["visibility"].astype(np.float64),
-        )
+        frames = look_frames(omega, pos, rot)
         self.plan_surface(frames, omega["surface"].astype(np.float64))
         props = omega["props"].astype(np.float64)
         for k, slot in enumerate(self.slots):
