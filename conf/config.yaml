@@ -45,7 +45,7 @@ train:
   threads: null            # torch CPU threads (null: torch's default)
   progress: true
 loss:
-  bounds: crown-ibp        # bound method inside the safety loss: ibp | crown-ibp | crown
+  bounds: crown            # bound method inside the safety loss: crown | crown-ibp | ibp | alpha-crown
   lambda_perf: 0.25        # lambda_1 (paper: 0.25)
   lambda_safety: 1.0       # lambda_2 (paper: 1.0)
   perf_target: expert      # imitation target: expert (task.expert_output) | anchor

@@ -8,3 +8,15 @@ verify:
   falsify:
     samples: 4
     pgd_steps: 3
+train:                   # SPVT training (spvt_rl.train): seconds
+  epochs: 2
+  batch_size: 8
+  batches_per_epoch: 2
+  total_steps: 64
+  frames_per_batch: 32
+  ppo_epochs: 1
+  minibatch_size: 16
+  safety_batch_size: 4
+adaptive:
+  s0_size: 32
+  capacity: 8

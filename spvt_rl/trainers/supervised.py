@@ -193,6 +193,19 @@ class SupervisedSPVT:
         self.anchor_perf_mse = base
         return max(adaptive.perf_target * base, adaptive.perf_floor)
 
+    @property
+    def finished(self) -> bool:
+        return self.epoch >= self.settings.epochs
+
+    def describe(self) -> str:
+        s = self.settings
+        return (
+            f"{s.epochs} epochs x {self.batches_per_epoch} batches of {s.batch_size}, "
+            f"loss bounds {s.bounds}, lambda_perf {s.lambda_perf}, lambda_safety "
+            f"{s.lambda_safety}, lr {s.lr:g} -> {s.lr_final:g} (cosine), K stages "
+            f"{list(self.curriculum.stages)}"
+        )
+
     # ---- checkpoints -------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         return {
