@@ -39,7 +39,7 @@ CAR_COLOURS = [(0.8, 0.1, 0.1), (0.1, 0.2, 0.6), (0.9, 0.9, 0.9), (0.1, 0.1, 0.1
 GRASS_MATS = ("lawn", "lawn_dry")
 
 
-def build_neighbourhood_xml() -> str:
+def build_neighbourhood_xml(obstacle=OBSTACLE) -> str:
     m = Mjcf("neighbourhood", offwidth=2048, offheight=1024)
     m.set_view(near=0.05, far=2000.0, extent=200.0)
     m.headlight()
@@ -100,7 +100,7 @@ def build_neighbourhood_xml() -> str:
     m.batch("walk", (0.7, 0.7, 0.68, 1)).grid([-600.0, 800.0], [-10.0, -8.5], 0.02)
 
     # the obstacle: a brick box exactly at OBSTACLE, with a darker door
-    lo, hi = OBSTACLE
+    lo, hi = obstacle
     obstacle = m.batch("obstacle", material="bricks")
     centre = tuple((a + b) / 2 for a, b in zip(lo, hi))
     obstacle.grid([lo[0], hi[0]], [lo[1], hi[1]], hi[2], tex_size=1.0)  # roof
@@ -241,9 +241,10 @@ class NeighbourhoodScene(Scene):
     sky_brightness = (0.45, 0.95)
 
     def build_xml(self) -> str:
-        return build_neighbourhood_xml()
+        return build_neighbourhood_xml(self.obstacle)
 
-    def __init__(self) -> None:
+    def __init__(self, obstacle=OBSTACLE) -> None:
+        self.obstacle = tuple(tuple(float(v) for v in corner) for corner in obstacle)
         super().__init__()
         self.grass = self.geom_ids("grass")
         self.grass_mats = np.array([self.material_id(n) for n in GRASS_MATS])

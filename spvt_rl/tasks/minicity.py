@@ -1,0 +1,67 @@
+"""Mini-city task (F1Tenth in a miniature city stand-in): a 1:10 car on a printed road mat.
+
+State (d [m], psi [rad]) with the lane task's ranges (d in [-0.8, 0.8] m, psi in [-0.15, 0.15]
+rad, safe while |d| < 1.0 m), so generators and anchors can be fine-tuned from the lane task as
+in the paper; the mat's lanes are therefore 2.4 m wide (wide for a 1:10 car: a stand-in choice).
+Car at 1:10 of the lane car: 0.5 m/s, wheelbase 0.25 m, dt 0.05 s, steering +-0.4 rad (F1Tenth).
+Expert: phi = -(0.8 d + 0.8 psi) [rad], clipped (closed loop s^2 + 1.6 s + 0.8 before
+saturation), which keeps the car in its lane from the whole initial range (tested). Default data
+set: 400 images (the paper's hand-labelled set). Camera: `scenes.minicity`, 8x16 gray.
+
+`condition_pad` appends that many zero dims to the generator condition, e.g. 4 to match a lane
+generator's (d, psi, town one-hot) input for fine-tuning.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+from spvt_rl.tasks.path_following import PathFollowingTask
+from spvt_rl.tasks.scenes.minicity import MiniCityScene
+
+
+class MiniCityTask(PathFollowingTask):
+    name = "minicity"
+
+    def __init__(
+        self,
+        speed: float = 0.5,
+        wheelbase: float = 0.25,
+        dt: float = 0.05,
+        max_steer: float = 0.4,
+        d_range: Sequence[float] = (-0.8, 0.8),
+        psi_range: Sequence[float] = (-0.15, 0.15),
+        beta: float = 1.0,
+        expert_gains: Sequence[float] = (0.8, 0.8),
+        condition_pad: int = 0,
+        **kwargs,
+    ) -> None:
+        super().__init__(
+            speed=speed,
+            wheelbase=wheelbase,
+            dt=dt,
+            max_steer=max_steer,
+            d_range=d_range,
+            psi_range=psi_range,
+            beta=beta,
+            expert_gains=expert_gains,
+            **kwargs,
+        )
+        if condition_pad < 0:
+            raise ValueError(f"condition_pad must be >= 0, got {condition_pad}")
+        self.condition_pad = int(condition_pad)
+        self.condition_dim = self.state_dim + self.condition_pad
+
+    def condition(self, s: Tensor) -> Tensor:
+        if not self.condition_pad:
+            return s
+        return torch.cat([s, s.new_zeros(s.shape[0], self.condition_pad)], dim=1)
+
+    def condition_bounds(self, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+        return self.condition(lo), self.condition(hi)
+
+    def build_scenes(self) -> list:
+        return [MiniCityScene()]
