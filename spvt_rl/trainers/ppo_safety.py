@@ -1,0 +1,323 @@
+"""PPO + safety SPVT (the drone): ClipPPOLoss + GAE + SafetyLoss in one optimiser step.
+
+Each update collects `frames_per_batch` environment steps with a TorchRL `Collector` (the actor
+wraps the controller, so the deployed policy is exactly the verified one), computes GAE and runs
+`ppo_epochs` passes of minibatch PPO. Every minibatch step also draws `safety_batch_size` initial
+states from the adaptive set (Algorithm 1) and adds lambda_2 L_safety, computed through the
+frozen generator, the controller and the sound dynamics: the optimiser steps on the sum of all
+`loss_*` entries. The horizon follows the curriculum over updates; p moves against a reward
+target (90% of the reward per step of the first batch, i.e. of the anchor's own behaviour).
+
+Checkpoints after every update: actor/critic (the loss module), optimiser, adaptive set, frames,
+history and RNG states. A resumed run continues at the next update with freshly reset
+environments (episodes in flight are not restored).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
+from tqdm.auto import tqdm
+
+from spvt_rl.config import to_container
+from spvt_rl.loggers import log_scalars
+from spvt_rl.objectives import SafetyLoss
+from spvt_rl.tasks.base import Task
+from spvt_rl.trainers.curriculum import Curriculum
+from spvt_rl.trainers.ppo_common import make_collector, make_ppo_modules, ppo_update
+from spvt_rl.trainers.supervised import (
+    AdaptiveSettings,
+    StateDraw,
+    rng_states,
+    save_atomic,
+    set_rng_states,
+)
+
+
+@dataclass
+class PPOSafetySettings:
+    """Hyperparameters of PPO + safety (defaults: the paper's SPVT table for the drone)."""
+
+    lr: float = 3e-4
+    total_steps: int = 100_000
+    frames_per_batch: int = 1000
+    ppo_epochs: int = 20
+    minibatch_size: int = 128
+    safety_batch_size: int = 32
+    clip_epsilon: float = 0.2
+    gae_lambda: float = 0.95
+    gamma: float = 0.99
+    entropy_coeff: float = 1e-3
+    critic_coeff: float = 0.5
+    init_scale: float = 0.1
+    max_grad_norm: float = 0.5
+    critic_hidden: tuple[int, ...] = (256, 256)
+    num_envs: int = 8
+    obs: str = "camera"
+    lambda_safety: float = 1.0
+    bounds: str = "crown"
+    image_eps: float = 0.0
+    reward_target: float = 0.9
+    progress: bool = True
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> PPOSafetySettings:
+        names = {f.name for f in fields(cls)}
+        kw = {k: values[k] for k in names if k in values and values[k] is not None}
+        if "critic_hidden" in kw:
+            kw["critic_hidden"] = tuple(int(h) for h in kw["critic_hidden"])
+        s = cls(**kw)
+        if s.frames_per_batch < 1 or s.total_steps < s.frames_per_batch:
+            raise ValueError(
+                "PPO + safety needs frames_per_batch >= 1 and total_steps >= frames_per_batch "
+                f"(got {s.frames_per_batch}, {s.total_steps})"
+            )
+        if s.obs not in ("camera", "generator"):
+            raise ValueError(f"trainer.obs must be camera or generator, got {s.obs!r}")
+        if s.safety_batch_size < 1 or s.minibatch_size < 1 or s.ppo_epochs < 1:
+            raise ValueError("safety_batch_size, minibatch_size and ppo_epochs must be >= 1")
+        return s
+
+    @property
+    def updates(self) -> int:
+        return self.total_steps // self.frames_per_batch
+
+
+class PPOSafetySPVT:
+    """PPO + safety loop; `fit()` returns the trained controller (eval mode)."""
+
+    def __init__(
+        self,
+        task: Task,
+        generator: nn.Module,
+        anchor: nn.Module,
+        settings: PPOSafetySettings,
+        adaptive: AdaptiveSettings,
+        curriculum: Curriculum,
+        draw_states: StateDraw,
+        *,
+        seed: int = 0,
+        checkpoint: Path | None = None,
+        logger: Any | None = None,
+        bound_options: Mapping[str, Any] | None = None,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.task = task
+        self.generator = generator
+        self.settings = s = settings
+        self.curriculum = curriculum
+        self.checkpoint = checkpoint
+        self.logger = logger
+        self.seed = int(seed)
+        self.device = torch.device(device)
+        self.controller = copy.deepcopy(anchor).eval()
+        for p in self.controller.parameters():
+            p.requires_grad_(True)
+        self.modules = make_ppo_modules(
+            self.controller, task.action_dim, task.state_dim, critic_hidden=s.critic_hidden,
+            gamma=s.gamma, lmbda=s.gae_lambda, clip_epsilon=s.clip_epsilon,
+            entropy_coeff=s.entropy_coeff, critic_coeff=s.critic_coeff, init_scale=s.init_scale,
+        )  # fmt: skip
+        self.modules.loss.to(self.device)
+        self.optimizer = torch.optim.Adam(self.modules.loss.parameters(), lr=s.lr)
+        self.safety = SafetyLoss(
+            generator, self.controller, task, horizon=curriculum.k_at(0), bounds=s.bounds,
+            image_eps=s.image_eps, weight=s.lambda_safety, bound_options=bound_options,
+        )  # fmt: skip
+        self.data_rng = torch.Generator().manual_seed(self.seed)
+        self.ppo_rng = torch.Generator().manual_seed(self.seed + 1)
+        # the p rule's target is set from the first batch's reward (see module docstring)
+        self.data = adaptive.build(draw_states, self.data_rng, threshold=math.inf)
+        self.reward_threshold: float | None = None
+        self.update = 0
+        self.frames = 0
+        self.history: list[dict[str, float]] = []
+        self._safety_sums: dict[str, float] = {}
+
+    @classmethod
+    def from_config(
+        cls,
+        cfg: DictConfig,
+        task: Task,
+        generator: nn.Module,
+        anchor: nn.Module,
+        draw: StateDraw,
+        *,
+        checkpoint: Path | None,
+        logger: Any,
+        image_eps: float,
+        bound_options: Mapping[str, Any] | None,
+    ) -> PPOSafetySPVT:
+        from spvt_rl.train import derived_seed
+        from spvt_rl.trainers.supervised import AdaptiveSettings
+
+        values: dict[str, Any] = {}
+        for section in ("trainer", "train", "loss"):
+            values.update(to_container(cfg.get(section)) or {})
+        settings = PPOSafetySettings.from_mapping({**values, "image_eps": image_eps})
+        curriculum = Curriculum.from_config(to_container(cfg.curriculum), total=settings.updates)
+        return cls(
+            task, generator, anchor, settings,
+            AdaptiveSettings.from_mapping(to_container(cfg.adaptive)), curriculum, draw,
+            seed=derived_seed(int(cfg.seed), "spvt-ppo"), checkpoint=checkpoint, logger=logger,
+            bound_options=bound_options, device=str(cfg.device),
+        )  # fmt: skip
+
+    # ---- bookkeeping -------------------------------------------------------------------------
+    @property
+    def epoch(self) -> int:
+        """Updates done (the curriculum position), named like the supervised trainer's epochs."""
+        return self.update
+
+    @property
+    def finished(self) -> bool:
+        return self.update >= self.settings.updates
+
+    def describe(self) -> str:
+        s = self.settings
+        return (
+            f"{s.updates} updates x {s.frames_per_batch} steps, {s.ppo_epochs} epochs per update, "
+            f"minibatch {s.minibatch_size}, safety batch {s.safety_batch_size}, loss bounds "
+            f"{s.bounds}, lambda_safety {s.lambda_safety}, lr {s.lr:g}, K stages "
+            f"{list(self.curriculum.stages)}"
+        )
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "update": self.update,
+            "frames": self.frames,
+            "loss": self.modules.loss.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "data": self.data.state_dict(),
+            "rng": rng_states(self.ppo_rng),
+            "history": list(self.history),
+            "reward_threshold": self.reward_threshold,
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.modules.loss.load_state_dict(state["loss"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.data.load_state_dict(state["data"])
+        set_rng_states(state["rng"], self.ppo_rng)
+        self.history = [dict(h) for h in state["history"]]
+        self.reward_threshold = state["reward_threshold"]
+        if self.reward_threshold is not None and self.data.p_rule is not None:
+            self.data.p_rule.target = float(self.reward_threshold)
+        self.update = int(state["update"])
+        self.frames = int(state["frames"])
+
+    def resume_from(self, path: Path) -> bool:
+        if not path.is_file():
+            return False
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        if state.get("kind") != "ppo-safety-spvt":
+            raise ValueError(f"{path} is not a PPO + safety SPVT checkpoint")
+        try:
+            self.load_state_dict(state["trainer"])
+        except (RuntimeError, KeyError, ValueError) as err:
+            raise ValueError(
+                f"checkpoint {path} does not match this run's controller/config: {err}"
+            ) from err
+        return True
+
+    def save(self) -> None:
+        if self.checkpoint is not None:
+            save_atomic({"kind": "ppo-safety-spvt", "trainer": self.state_dict()}, self.checkpoint)
+
+    # ---- training ----------------------------------------------------------------------------
+    def safety_term(self, minibatch: TensorDictBase) -> TensorDictBase:
+        """`extra_loss` for `ppo_update`: lambda_2 L_safety on adaptive initial states."""
+        batch = self.data.sample(self.settings.safety_batch_size)
+        td = TensorDict({"state": batch.get("state").to(self.device)}, batch.batch_size)
+        out = self.safety(td)
+        self.data.update(batch, td.get("eta"))
+        for key in ("safety",):
+            self._safety_sums[key] = self._safety_sums.get(key, 0.0) + float(out[key])
+        self._safety_sums["n"] = self._safety_sums.get("n", 0.0) + 1
+        self._safety_sums["verified"] = self._safety_sums.get("verified", 0.0) + float(
+            (out["verified_steps"] >= self.safety.horizon).float().mean()
+        )
+        return out.select("loss_safety")
+
+    def make_env(self):
+        from spvt_rl.pretrain import make_task_env
+
+        s = self.settings
+        return make_task_env(
+            self.task, s.num_envs, obs=s.obs,
+            generator=self.generator if s.obs == "generator" else None,
+            seed=self.seed + self.update, device=self.device,
+        )  # fmt: skip
+
+    def fit(self, stop_after: int | None = None) -> nn.Module:
+        s = self.settings
+        remaining = (s.updates - self.update) * s.frames_per_batch
+        if remaining <= 0 or stop_after == 0:
+            return self.controller.eval()
+        env = self.make_env()
+        collector = make_collector(
+            env, self.modules.actor, s.frames_per_batch, remaining, device=self.device
+        )
+        bar = tqdm(
+            total=s.updates, initial=self.update, desc="PPO + safety updates",
+            disable=not s.progress, unit="update",
+        )  # fmt: skip
+        done = 0
+        try:
+            for batch in collector:
+                t0 = time.perf_counter()
+                k = self.curriculum.k_at(self.update)
+                self.safety.horizon = k
+                reward = float(batch["next", "reward"].mean())
+                if self.reward_threshold is None:
+                    # p down while reward < reward_target x the first batch's (perf loss = -reward)
+                    base = s.reward_target * reward if reward > 0 else reward / s.reward_target
+                    self.reward_threshold = -base
+                    if self.data.p_rule is not None:
+                        self.data.p_rule.target = self.reward_threshold
+                self._safety_sums = {}
+                self.controller.eval()  # BatchNorm keeps the anchor's statistics
+                losses = ppo_update(
+                    batch, self.modules, self.optimizer, epochs=s.ppo_epochs,
+                    minibatch_size=s.minibatch_size, max_grad_norm=s.max_grad_norm,
+                    generator=self.ppo_rng, extra_loss=self.safety_term,
+                )  # fmt: skip
+                collector.update_policy_weights_()
+                p_used = self.data.p
+                self.data.end_epoch(perf_loss=-reward)
+                self.frames += batch.numel()
+                self.update += 1
+                n = max(1.0, self._safety_sums.get("n", 0.0))
+                record = {
+                    "update": self.update, "frames": self.frames, "K": k, "p": p_used,
+                    "reward_per_step": reward, "safety": self._safety_sums.get("safety", 0.0) / n,
+                    "train_verified_fraction": self._safety_sums.get("verified", 0.0) / n,
+                    "hard_states": self.data.hard_size, "seconds": time.perf_counter() - t0,
+                    **losses,
+                }  # fmt: skip
+                if not all(math.isfinite(float(v)) for v in record.values()):
+                    raise FloatingPointError(f"PPO + safety diverged at update {self.update}")
+                self.history.append(record)
+                log_scalars(self.logger, record, step=self.frames, prefix="spvt/")
+                self.save()
+                bar.update(1)
+                bar.set_postfix(K=k, r=f"{reward:.3f}", safety=f"{record['safety']:.4f}")
+                done += 1
+                if stop_after is not None and done >= stop_after:
+                    break
+        finally:
+            bar.close()
+            collector.shutdown()
+            if not env.is_closed:
+                env.close()
+        return self.controller.eval()

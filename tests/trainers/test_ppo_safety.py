@@ -1,0 +1,79 @@
+"""SafetyLoss beside TorchRL's ClipPPOLoss: one optimiser step on the sum of their losses."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from spvt_rl.objectives import SafetyLoss
+from spvt_rl.trainers.ppo_common import loss_total, make_ppo_modules
+from spvt_rl.trainers.ppo_safety import PPOSafetySettings
+from tests.objectives.tiny_task import TinyLaneTask, tiny_models
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _ppo_minibatch(task, gen, modules, n=16, seed=0):
+    """A minibatch as the collector + GAE would hand it to ClipPPOLoss (images from g)."""
+    g = torch.Generator().manual_seed(seed)
+    states = task.sample_initial_states(n, g)
+    with torch.no_grad():
+        image = gen(task.sample_latent(n, g), task.condition(states))
+        td = TensorDict({"image": image, "state": states}, [n])
+        modules.actor(td)  # samples "action" and writes "action_log_prob"
+    td.set("advantage", torch.randn(n, 1, generator=g))
+    td.set("value_target", torch.randn(n, 1, generator=g))
+    return td
+
+
+def _grads(module):
+    return [p.grad.detach().clone() if p.grad is not None else None for p in module.parameters()]
+
+
+def test_safety_loss_and_clip_ppo_loss_step_together():
+    task = TinyLaneTask()
+    gen, ctrl = tiny_models(0)
+    modules = make_ppo_modules(ctrl, task.action_dim, task.state_dim, critic_hidden=(8,))
+    safety = SafetyLoss(gen, ctrl, task, horizon=4, bounds="crown", weight=0.5)
+    optimizer = torch.optim.Adam(modules.loss.parameters(), lr=1e-3)
+    mb = _ppo_minibatch(task, gen, modules)
+    states = TensorDict({"state": task.sample_initial_states(8, torch.Generator())}, [8])
+
+    # the controller's parameters are the very tensors ClipPPOLoss optimises
+    ppo_ids = {id(p) for p in modules.loss.parameters()}
+    assert all(id(p) in ppo_ids for p in ctrl.parameters())
+
+    optimizer.zero_grad()
+    loss_total(modules.loss(mb)).backward()
+    g_ppo = _grads(ctrl)
+    optimizer.zero_grad()
+    safety(states.clone())["loss_safety"].backward()
+    g_safe = _grads(ctrl)
+
+    optimizer.zero_grad()
+    losses = modules.loss(mb).update(safety(states.clone()))
+    assert {"loss_objective", "loss_critic", "loss_safety"} <= set(losses.keys())
+    before = [p.detach().clone() for p in ctrl.parameters()]
+    loss_total(losses).backward()
+    for a, b, total in zip(g_ppo, g_safe, _grads(ctrl)):
+        assert torch.allclose(total, a + b, atol=1e-6)  # both losses reach the controller
+    assert any(float(b.abs().sum()) > 0 for b in g_safe)
+    optimizer.step()
+    assert any(not torch.equal(b, p) for b, p in zip(before, ctrl.parameters()))
+    assert all(p.grad is None for p in gen.parameters())
+
+
+def test_ppo_settings_validate_and_count_updates():
+    s = PPOSafetySettings.from_mapping({"total_steps": 100_000, "frames_per_batch": 1000})
+    assert s.updates == 100 and s.ppo_epochs == 20 and s.safety_batch_size == 32
+    with pytest.raises(ValueError, match="frames_per_batch"):
+        PPOSafetySettings.from_mapping({"total_steps": 10, "frames_per_batch": 100})
+    with pytest.raises(ValueError, match="obs"):
+        PPOSafetySettings.from_mapping({"obs": "lidar"})
