@@ -94,6 +94,8 @@ gan:
   adv_weight: 1.0          # adversarial weight (paper: 1.0)
   ortho_weight: 1.0e-4     # orthogonal regularisation of the generator (paper: 1e-4)
   latent_reg_weight: 1.0   # |E(g(s, z), s) - z| keeps g using z (0 disables)
+  prior_weight: 5.0        # sliced-Wasserstein match of the codes E(o, s) to U(latent box)
+  prior_projections: 16
   loss: bce                # bce (non-saturating) | hinge
   disc_channels: 16        # discriminator / encoder conv trunk width
   disc_hidden: 256

@@ -1,8 +1,10 @@
 """Training-only networks of the cGAN: the conditional discriminator and the latent encoder.
 
 Neither is ever verified, so they may use any op. Both share one convolutional trunk layout:
-a 3x3 convolution, then stride-2 4x4 convolutions (channels doubling, capped) until the shorter
-image side is at most 4 pixels, then a flattening to a feature vector.
+stride-2 4x4 convolutions (channels doubling from `channels`, capped) until the shorter image
+side is at most 4 pixels (at least one), then a flattening to a feature vector: 8x16 -> 4x8 in
+one layer, 64x64 -> 4x4 in four. Small images get few, cheap layers on purpose: on a CPU the
+convolution backward passes dominate a cGAN step.
 """
 
 from __future__ import annotations
@@ -21,13 +23,13 @@ def _conv_trunk(
     wrap: Callable[[nn.Module], nn.Module],
 ) -> tuple[nn.Sequential, int]:
     """Conv stack for `image_shape` and the width of its flattened output."""
-    c, h, w = (int(x) for x in image_shape)
-    layers: list[nn.Module] = [wrap(nn.Conv2d(c, channels, 3, padding=1)), nn.LeakyReLU(0.2)]
-    width = channels
-    while min(h, w) > 4:
-        nxt = min(width * 2, max_channels)
+    width, h, w = (int(x) for x in image_shape)
+    layers: list[nn.Module] = []
+    nxt = channels
+    while min(h, w) > 4 or not layers:
         layers += [wrap(nn.Conv2d(width, nxt, 4, stride=2, padding=1)), nn.LeakyReLU(0.2)]
         width, h, w = nxt, h // 2, w // 2
+        nxt = min(width * 2, max_channels)
     layers.append(nn.Flatten())
     return nn.Sequential(*layers), width * h * w
 

@@ -11,9 +11,12 @@ conditional median and teaches it to ignore z (pix2pix's well-known collapse). H
 encoder E(o, s) (tanh-scaled into the latent box) supplies that z, as in BicycleGAN's cVAE-GAN
 branch: L1(g(s, E(o, s)), o) makes every real image reachable from some z in the box, which is
 exactly what Assumption 1 (sup over s, omega of inf over z of ||h(s, omega) - g(s, z)||) asks.
-The adversarial term uses z ~ U(box), so every latent in the box yields a realistic image, and
-an optional latent-regression term |E(g(s, z), s) - z| (BicycleGAN's cLR-GAN branch) keeps g
-using z.
+The adversarial term uses z ~ U(box), so every latent in the box yields a realistic image. Two
+latent terms tie the encoder's codes to that same box: a sliced-Wasserstein prior term between
+a batch of codes E(o, s) and fresh uniform draws (as in a Wasserstein auto-encoder), so that
+random latents look like encoded real images instead of landing outside the codes' region, and
+an optional latent-regression term |E(g(s, z), s) - z| (BicycleGAN's cLR-GAN branch) that keeps
+g using z.
 """
 
 from __future__ import annotations
@@ -47,6 +50,8 @@ class GANSettings:
     adv_weight: float = 1.0
     ortho_weight: float = 1e-4
     latent_reg_weight: float = 1.0
+    prior_weight: float = 5.0
+    prior_projections: int = 16
     loss: str = "bce"  # bce (non-saturating logistic) | hinge
 
     @classmethod
@@ -78,6 +83,24 @@ def orthogonal_regularization(module: nn.Module) -> Tensor:
     if total is None:
         return torch.zeros((), device=next(module.parameters()).device)
     return total
+
+
+def sliced_wasserstein(
+    codes: Tensor, prior: Tensor, n_projections: int, rng: torch.Generator | None = None
+) -> Tensor:
+    """Squared sliced 2-Wasserstein distance between two equal-size point sets [n, d].
+
+    Directions: the d coordinate axes plus `n_projections` random unit vectors.
+    """
+    d = codes.shape[1]
+    dirs = [torch.eye(d, dtype=codes.dtype)]
+    if n_projections > 0:
+        v = torch.randn(d, n_projections, generator=rng, dtype=codes.dtype)
+        dirs.append(v / v.norm(dim=0, keepdim=True))
+    proj = torch.cat(dirs, dim=1).to(codes.device)
+    a = torch.sort(codes @ proj, dim=0).values
+    b = torch.sort(prior @ proj, dim=0).values
+    return (a - b).pow(2).mean()
 
 
 def _adv_d_loss(real_logits: Tensor, fake_logits: Tensor, kind: str) -> Tensor:
@@ -206,6 +229,11 @@ class CGANTrainer:
         loss = s.adv_weight * loss_adv + s.l1_weight * loss_l1
         loss_ortho = orthogonal_regularization(self.generator)
         loss = loss + s.ortho_weight * loss_ortho
+        loss_prior = torch.zeros((), device=real.device)
+        if s.prior_weight > 0:
+            prior = _uniform(n, self.latent_dim, self.latent_bound, self.rng, real)
+            loss_prior = sliced_wasserstein(z_enc, prior, s.prior_projections, self.rng)
+            loss = loss + s.prior_weight * loss_prior
         loss_lr = torch.zeros((), device=real.device)
         if s.latent_reg_weight > 0:
             loss_lr = (self.encoder(fake, cond) - z_rand).abs().mean()
@@ -222,6 +250,7 @@ class CGANTrainer:
             "loss_l1": float(loss_l1.detach()),
             "loss_ortho": float(loss_ortho.detach()),
             "loss_latent": float(loss_lr.detach()),
+            "loss_prior": float(loss_prior.detach()),
         }
 
     # ---- the loop ----------------------------------------------------------------------------
