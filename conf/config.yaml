@@ -28,6 +28,15 @@ hydra:
       override_dirname:
         exclude_keys: [task.reference_dir, verify.initial_states, home]
 
+# ---- image-state datasets (python -m spvt_rl.collect; a cached `dataset` stage) -----------------
+data:
+  source: render           # render (the task's MuJoCo camera) | folder (your images + states.csv)
+  n: ${oc.select:task.data_n,20000}   # images to render (taxi, lane, drone 20,000; minicity 400)
+  path: null               # folder source: directory with states.csv and PNG / NPY images
+  batch: 256               # frames per render call
+  preview_states: 6        # preview.png rows (states) ...
+  preview_omegas: 6        # ... and columns (perceptual environments omega)
+  progress: true
 # ---- SPVT training (python -m spvt_rl.train); sizes are set by the presets ----------------------
 train:
   epochs: 100              # supervised SPVT epochs (paper: 100)

@@ -1,6 +1,10 @@
 # @package _global_
 # Size preset 'smoke': overrides stage sizes across the config.
 preset_name: smoke
+data:                    # collect: seconds
+  n: 64
+  preview_states: 3
+  preview_omegas: 3
 verify:
   n: 50
   k_max: 10

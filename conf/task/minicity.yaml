@@ -1,1 +1,17 @@
+# Mini city (F1Tenth stand-in): a 1:10 car on a printed road mat in a lab; lane task's ranges.
+# State (d [m], psi [rad]); output a -> phi = a * max_steer [rad].
 name: minicity
+data_n: 400               # the paper's hand-labelled set
+generator_finetune_from: lane   # as in the paper: fine-tune the lane generator on these images
+params:
+  speed: 0.5              # 1:10 of the lane car [m/s]
+  wheelbase: 0.25         # [m]
+  dt: 0.05                # [s]
+  max_steer: 0.4          # F1Tenth steering limit [rad]
+  d_range: [-0.8, 0.8]    # [m]
+  psi_range: [-0.15, 0.15]   # [rad]
+  beta: 1.0               # [m]
+  expert_gains: [0.8, 0.8]
+  condition_pad: 4        # generator condition (d, psi, 0, 0, 0, 0): the lane generator's input size
+  episode_length: 200
+  render_factor: 4
