@@ -1,0 +1,100 @@
+"""`python -m spvt_rl.train` end to end on the authors' CARLA models (smoke sizes), multirun, and
+the sweep table."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from spvt_rl.config import compose
+from spvt_rl.models.checkpoint import load_module
+from spvt_rl.train import run, split_initial_states
+from tests.conftest import REPO_ROOT
+
+pytestmark = pytest.mark.reference
+
+FAST = [
+    "preset=smoke",
+    "train.threads=1",
+    "train.progress=false",
+    "verify.progress=false",
+    "curriculum.k_start=3",
+    "curriculum.k_end=4",
+]
+
+
+def _cfg(ref: Path, *extra: str):
+    return compose(["task=carla_ref", f"task.reference_dir={ref}", *FAST, *extra])
+
+
+def test_train_command_writes_the_comparison(carla_reference_dir, spvt_home, tmp_path):
+    out = tmp_path / "run"
+    results = run(_cfg(carla_reference_dir, "verify.n=16", "verify.k_max=5"), out)
+    for name in ("spv_steps.csv", "spv_curve.csv", "spv_curve.png", "summary.md",
+                 "controller.pt", "results.json", "training.json"):  # fmt: skip
+        assert (out / name).is_file(), name
+    header = (out / "spv_steps.csv").read_text().splitlines()[0]
+    assert header == "anchor,spvt"
+    assert set(results["controllers"]) == {"anchor", "spvt"}
+    spvt = results["controllers"]["spvt"]
+    assert 0.0 <= spvt["verified_K5"] <= 1.0 and spvt["imitation_mse"] >= 0
+    # the trained controller reloads from its self-describing checkpoint
+    ctrl = load_module(out / "controller.pt")
+    assert sum(p.numel() for p in ctrl.parameters()) > 0
+    history = json.loads((out / "training.json").read_text())["history"]
+    assert [h["K"] for h in history] == [3, 4]
+    assert "SPVT training" in (out / "summary.md").read_text()
+
+
+def test_spv_states_are_held_out_of_the_training_pool(carla_reference_dir):
+    from spvt_rl.tasks import make_task
+
+    cfg = _cfg(carla_reference_dir, "verify.n=500")
+    task = make_task(cfg.task)
+    draw, spv, _ = split_initial_states(cfg, task)
+    train = draw(20000, torch.Generator().manual_seed(0))
+    spv_rows = {tuple(r) for r in spv.tolist()}
+    assert len(spv_rows) == 500
+    assert not spv_rows & {tuple(r) for r in train.tolist()}
+    # the same seed holds out the same states (a sweep compares on identical states)
+    assert torch.equal(spv, split_initial_states(cfg, task)[1])
+
+
+def _cli(args: list[str], env_home: Path, cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "SPVT_HOME": str(env_home), "PYTHONPATH": str(REPO_ROOT)}
+    return subprocess.run(
+        [sys.executable, "-m", "spvt_rl.train", *args], cwd=cwd, env=env,
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("launcher", ["basic", "joblib"])
+def test_multirun_sweep_and_table(carla_reference_dir, tmp_path, launcher):
+    sweep_dir = tmp_path / "sweep"
+    args = [
+        "-m", "task=carla_ref", f"task.reference_dir={carla_reference_dir}", *FAST,
+        "train.epochs=1", "train.batches_per_epoch=1", "train.batch_size=4",
+        "verify.n=8", "verify.k_max=3", "curriculum.k_start=3", "curriculum.k_end=3",
+        "loss.lambda_safety=0.5,1.0", f"hydra.sweep.dir={sweep_dir}",
+    ]  # fmt: skip
+    if launcher == "joblib":  # parallel jobs; SPV is covered by the basic-launcher run
+        args += ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "train.spv=false"]
+    proc = _cli(args, tmp_path / "home", REPO_ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    jobs = sorted(p.parent for p in sweep_dir.rglob("results.json"))
+    assert len(jobs) == 2
+    table = subprocess.run(
+        [sys.executable, str(REPO_ROOT / "tools" / "sweep_table.py"), str(sweep_dir), "--k", "3"],
+        capture_output=True, text=True, check=True,
+    ).stdout  # fmt: skip
+    assert "loss.lambda_safety" in table and "spvt LB K=3" in table
+    if launcher == "basic":
+        assert "n/a" not in table.splitlines()[2]  # lower bounds present
+    assert (sweep_dir / "sweep_table.csv").read_text().count("\n") == 3  # header + 2 jobs

@@ -1,0 +1,41 @@
+"""The train command: a run stopped after one epoch and resumed with train.resume=true ends in
+exactly the state of an uninterrupted run (authors' CARLA models, smoke sizes)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from spvt_rl.config import compose
+from spvt_rl.models.checkpoint import load_checkpoint
+from spvt_rl.train import run
+
+pytestmark = pytest.mark.reference
+
+
+def _cfg(ref, *extra):
+    return compose(
+        [
+            "task=carla_ref", f"task.reference_dir={ref}", "preset=smoke", "train.threads=1",
+            "train.progress=false", "train.spv=false", "curriculum.k_start=3",
+            "curriculum.k_end=4", "train.epochs=2", "train.batches_per_epoch=1", *extra,
+        ]
+    )  # fmt: skip
+
+
+def test_interrupted_then_resumed_run_matches_uninterrupted(
+    carla_reference_dir, tmp_path, monkeypatch
+):
+    monkeypatch.setenv("SPVT_HOME", str(tmp_path / "home-a"))
+    run(_cfg(carla_reference_dir), tmp_path / "straight")
+
+    monkeypatch.setenv("SPVT_HOME", str(tmp_path / "home-b"))
+    stopped = run(_cfg(carla_reference_dir, "train.stop_after=1"), tmp_path / "killed")
+    assert stopped["stopped_at"] == 1
+    assert not (tmp_path / "killed" / "controller.pt").exists()
+    run(_cfg(carla_reference_dir, "train.resume=true"), tmp_path / "resumed")
+
+    a = load_checkpoint(tmp_path / "straight" / "controller.pt")["state_dict"]
+    b = load_checkpoint(tmp_path / "resumed" / "controller.pt")["state_dict"]
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
