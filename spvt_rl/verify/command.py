@@ -12,6 +12,7 @@ import copy
 import json
 import logging
 import math
+import re
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -117,21 +118,29 @@ def _fallback_arch(cfg: DictConfig, task: Task) -> dict | None:
     return None
 
 
+# name=path, or name:path with a name of 2+ characters (so that C:\... stays a path)
+_NAMED_SPEC = re.compile(r"^(?:([A-Za-z_][\w.-]*)\s*=|([A-Za-z_][\w.-]+)\s*:)\s*(.+)$")
+
+
 def parse_controller_specs(specs: Sequence[str] | None) -> list[tuple[str, str | None]]:
-    """`[anchor, name=path, path]` -> [(name, path or None for the task's anchor)]."""
+    """`[anchor, name=path, name:path, path]` -> [(name, path or None for the task's anchor)].
+
+    On the command line `name=path` needs quotes (`'verify.controllers=[anchor,"b=x.pt"]'`);
+    `name:path` does not. A bare path is named after its file stem.
+    """
     specs = list(specs or [])
     if not specs:
         return [(ANCHOR, None)]
     out: list[tuple[str, str | None]] = []
     for spec in specs:
         spec = str(spec).strip()
+        named = _NAMED_SPEC.match(spec)
         if spec == ANCHOR:
             out.append((ANCHOR, None))
+        elif named:
+            out.append((named.group(1) or named.group(2), named.group(3).strip()))
         elif "=" in spec:
-            name, path = (p.strip() for p in spec.split("=", 1))
-            if not name or not path:
-                raise ValueError(f"verify.controllers entry {spec!r}: expected name=path")
-            out.append((name, path))
+            raise ValueError(f"verify.controllers entry {spec!r}: expected name=path")
         else:
             out.append((Path(spec).stem, spec))
     names = [n for n, _ in out]
@@ -325,10 +334,19 @@ def run_spv(
 # ---- the command -------------------------------------------------------------------------------
 def run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
     """Hydra command body: see the module docstring and `conf/config.yaml: verify`."""
+    threads = cfg.verify.get("threads")
+    previous = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(int(threads))
+    try:
+        return _run(cfg, Path(out_dir))
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
     vcfg = cfg.verify
     t_start = time.perf_counter()
-    if vcfg.get("threads"):
-        torch.set_num_threads(int(vcfg.threads))
     task = make_task(cfg.task)
     specs = list(vcfg.get("controllers") or [])
     need_anchor = not specs or ANCHOR in [str(s).strip() for s in specs]

@@ -109,6 +109,7 @@ def write_summary(
     results: Mapping[str, ControllerSPV],
     settings: Mapping[str, Any],
     k_max: int,
+    delta: float = 0.05,
 ) -> None:
     ks = [k for k in TABLE_KS if k <= k_max] or [k_max]
     lines = ["# Semi-probabilistic verification", "", "## Settings", ""]
@@ -136,6 +137,15 @@ def write_summary(
                 f"{_fmt(c['hoeffding_lb'][k])} | {_fmt(c['clopper_pearson_lb'][k])} | "
                 f"{_fmt(c['falsified_fraction'][k])} |"
             )
+    n = len(next(iter(results.values())).verified_steps)
+    if delta <= 0.5:
+        lines += [
+            "",
+            f"For all K at once (one-sided DKW-Massart): P(safe for K steps) >= verified - "
+            f"{stats.dkw_radius(n, delta):.4f} for every K simultaneously, with confidence "
+            f"1 - {delta}. spv_steps.csv holds each state's verified-step count (-1: the "
+            "initial state itself is unsafe).",
+        ]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -159,7 +169,7 @@ def write_spv_report(
     write_steps_csv(paths["steps"], results)
     curves = write_curve_csv(paths["curve"], results, k_max, delta)
     plot_curves(paths["plot"], curves, title)
-    write_summary(paths["summary"], curves, results, settings, k_max)
+    write_summary(paths["summary"], curves, results, settings, k_max, delta)
     return paths
 
 

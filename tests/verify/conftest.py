@@ -90,6 +90,15 @@ def latent_steered_models():
     return gen.to(torch.float64).eval(), ctrl.to(torch.float64).eval()
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small bound computations run faster (and far steadier on a shared CPU) on one thread."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 @pytest.fixture
 def toy_task() -> ToyLaneTask:
     return ToyLaneTask()

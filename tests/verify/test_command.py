@@ -17,11 +17,11 @@ pytestmark = pytest.mark.reference
 
 def _cfg(ref_dir, *extra):
     base = ["task=carla_ref", f"task.reference_dir={ref_dir}", "preset=smoke"]
-    return compose([*base, "verify.progress=false", *extra])
+    return compose([*base, "verify.progress=false", "verify.threads=1", *extra])
 
 
 def test_small_carla_run_writes_the_four_files(carla_reference_dir, tmp_path):
-    cfg = _cfg(carla_reference_dir, "verify.n=50", "verify.k_max=10", "bounds=crown")
+    cfg = _cfg(carla_reference_dir, "verify.n=50", "verify.k_max=10", "bounds=crown_ibp")
     results = run(cfg, tmp_path)
     for name in ("spv_steps.csv", "spv_curve.csv", "spv_curve.png", "summary.md"):
         assert (tmp_path / name).is_file(), name
@@ -56,7 +56,7 @@ def test_several_controllers_and_user_unit_states(carla_reference_dir, tmp_path)
         f"verify.initial_states={path}",
         "verify.k_max=6",
         "bounds=crown_ibp",
-        f"verify.controllers=[anchor,'authors={pid}',{pid}]",
+        f"verify.controllers=[anchor,authors:{pid},{pid}]",
     )
     out = tmp_path / "run"
     results = run(cfg, out)
@@ -70,7 +70,13 @@ def test_several_controllers_and_user_unit_states(carla_reference_dir, tmp_path)
 
 def test_controller_specs_and_image_eps_errors(carla_reference_dir, tmp_path):
     assert parse_controller_specs([]) == [("anchor", None)]
-    assert parse_controller_specs(["a=x/y.pt", "z/w.pt"]) == [("a", "x/y.pt"), ("w", "z/w.pt")]
+    assert parse_controller_specs(["a=x/y.pt", "z/w.pt", "b2:u/v.pt"]) == [
+        ("a", "x/y.pt"),
+        ("w", "z/w.pt"),
+        ("b2", "u/v.pt"),
+    ]
+    with pytest.raises(ValueError, match="name=path"):
+        parse_controller_specs(["=x.pt"])
     with pytest.raises(ValueError, match="duplicate"):
         parse_controller_specs(["x/a.pt", "y/a.pt"])
     from spvt_rl.tasks.carla_ref import CarlaReferenceTask
