@@ -163,7 +163,7 @@ class DroneTask(Task):
     def is_safe(self, s: Tensor) -> Tensor:
         z, roll, pitch = s[:, 2], s[:, 3], s[:, 4]
         ok = (z >= Z_MIN) & (z <= Z_MAX) & (roll.abs() <= TILT_MAX) & (pitch.abs() <= TILT_MAX)
-        return ok & ~self._collides(s[:, 0:3])
+        return ok & ~self._collides(s[:, 0:3]) & ~s.isnan().any(dim=1)
 
     def box_is_safe(self, lo: Tensor, hi: Tensor) -> Tensor:
         ok = (lo[:, 2] >= Z_MIN) & (hi[:, 2] <= Z_MAX)
@@ -171,7 +171,8 @@ class DroneTask(Task):
             ok = ok & (lo[:, j] >= -TILT_MAX) & (hi[:, j] <= TILT_MAX)
         o_lo, o_hi = self.obstacle_lo.to(lo), self.obstacle_hi.to(lo)
         apart = ((hi[:, 0:3] < o_lo) | (lo[:, 0:3] > o_hi)).any(dim=1)  # separated on some axis
-        return ok & apart
+        no_nan = ~(lo.isnan().any(dim=1) | hi.isnan().any(dim=1))
+        return ok & apart & no_nan
 
     def safety_score(self, s: Tensor) -> Tensor:
         return torch.stack([s[:, 2] - float(self.hover[2]), s[:, 3], s[:, 4]], dim=1)

@@ -112,10 +112,11 @@ class PathFollowingTask(Task):
 
     # ---- safety and reward -------------------------------------------------------------------
     def is_safe(self, s: Tensor) -> Tensor:
-        return s[:, 0].abs() < self.beta
+        return (s[:, 0].abs() < self.beta) & ~s.isnan().any(dim=1)
 
     def box_is_safe(self, lo: Tensor, hi: Tensor) -> Tensor:
-        return (lo[:, 0] > -self.beta) & (hi[:, 0] < self.beta)
+        no_nan = ~(lo.isnan().any(dim=1) | hi.isnan().any(dim=1))
+        return (lo[:, 0] > -self.beta) & (hi[:, 0] < self.beta) & no_nan
 
     def safety_score(self, s: Tensor) -> Tensor:
         return s[:, :1]

@@ -36,6 +36,31 @@ import torch
 from tensordict import TensorDict
 from torch import Tensor
 
+
+
+def _use_egl_if_mujoco_chose_before_us() -> None:
+    """Headless EGL even when mujoco was imported before spvt_rl could set MUJOCO_GL.
+
+    torchrl imports mujoco at its own import; with MUJOCO_GL unset at that moment mujoco picks
+    GLFW, which needs a display. When MUJOCO_GL was unset then and is "egl" now (spvt_rl's
+    default), switch mujoco's renderer to its EGL context; an explicit user choice is kept.
+    """
+    from mujoco.rendering.classic import gl_context
+
+    chosen_at_import = getattr(gl_context, "_MUJOCO_GL", None)
+    if chosen_at_import != "" or os.environ.get("MUJOCO_GL", "").lower() != "egl":
+        return
+    if os.environ.get("PYOPENGL_PLATFORM", "egl") != "egl":
+        return
+    try:
+        from mujoco.egl import GLContext
+    except (ImportError, OSError):  # no EGL here: keep mujoco's own choice
+        return
+    gl_context.GLContext = GLContext
+
+
+_use_egl_if_mujoco_chose_before_us()
+
 GRAY_WEIGHTS = (0.299, 0.587, 0.114)  # ITU-R BT.601 luma
 _GRAY = np.array(GRAY_WEIGHTS, dtype=np.float32)
 HIDDEN_GROUP = 5  # geom group the scenes never draw (hidden distractors cost nothing)
