@@ -37,7 +37,6 @@ from tensordict import TensorDict
 from torch import Tensor
 
 
-
 def _use_egl_if_mujoco_chose_before_us() -> None:
     """Headless EGL even when mujoco was imported before spvt_rl could set MUJOCO_GL.
 

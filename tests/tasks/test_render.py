@@ -148,7 +148,7 @@ def test_drone_yaw_shifts_and_approach_grows_the_obstacle(setups):
 
 
 def test_lane_towns_look_different_and_context_is_checked(setups):
-    task, camera = setups["lane"]
+    _, camera = setups["lane"]
     states = torch.zeros(4, 6)
     states[:, 2:] = torch.eye(4)
     images = camera.render(states, omega=_quiet(camera, 4, 10)).flatten(1)
