@@ -213,14 +213,15 @@ def render_dataset(
     camera = task.make_camera()
     try:
         states = task.sample_data_states(n, generator).to(torch.float32)
+        # all omegas up front: the content does not depend on the batch size
+        omegas = camera.sample_omega(n, generator)
         images = torch.zeros(n, *task.image_shape, dtype=torch.uint8)
         td = _memmap(out, images, states)
         start = time.perf_counter()
         bar = tqdm(total=n, unit="frame", desc=f"render {task.name}", disable=not progress)
         for a in range(0, n, batch):
             b = min(n, a + batch)
-            omega = camera.sample_omega(b - a, generator)
-            td["image"][a:b] = encode_images(camera.render(states[a:b], omega=omega))
+            td["image"][a:b] = encode_images(camera.render(states[a:b], omega=omegas[a:b]))
             bar.update(b - a)
             bar.set_postfix(fps=f"{b / max(time.perf_counter() - start, 1e-9):.0f}")
         bar.close()
