@@ -340,47 +340,52 @@ class Scene(ABC):
         rend = self.renderer(height, width * tiles)
         rend._gl_context.make_current()
         ctx, scn = rend._mjr_context, rend.scene
-        rgb = np.empty((n, height, width, 3), dtype=np.uint8)
-        depth = np.empty((n, height, width), dtype=np.float32)
-        buf_rgb = np.empty((height, width * tiles, 3), dtype=np.uint8)
-        buf_depth = np.empty((height, width * tiles), dtype=np.float32)
+        groups = -(-n // tiles)
+        # read-backs land in a tiled layout [group, row, tile * width]; frames are cut out once
+        big_rgb = np.empty((groups, height, width * tiles, 3), dtype=np.uint8)
+        big_depth = np.zeros((groups, height, width * tiles), dtype=np.float32)
         cat = mujoco.mjtCatBit.mjCAT_ALL.value
-        for start in range(0, n, tiles):
-            count = min(tiles, n - start)
+        for k in range(groups):
+            count = min(tiles, n - k * tiles)
             for t in range(count):
-                self._apply(frames, start + t)
+                self._apply(frames, k * tiles + t)
                 mujoco.mjv_updateScene(
                     self.model, self.data, self._option, None, self._vcam, cat, scn
                 )
                 mujoco.mjr_render(mujoco.MjrRect(t * width, 0, width, height), scn, ctx)
-            if count < tiles:  # the last, partial read needs buffers of its own size
-                buf_rgb = np.empty((height, width * count, 3), dtype=np.uint8)
-                buf_depth = np.empty((height, width * count), dtype=np.float32)
             used = mujoco.MjrRect(0, 0, width * count, height)
-            mujoco.mjr_readPixels(buf_rgb, buf_depth, used, ctx)
-            for t in range(count):
-                cols = slice(t * width, (t + 1) * width)
-                rgb[start + t] = buf_rgb[::-1, cols]
-                depth[start + t] = buf_depth[::-1, cols]
-        fog = self._fog(depth, frames)
+            if count == tiles:
+                mujoco.mjr_readPixels(big_rgb[k], big_depth[k], used, ctx)
+            else:  # a partial read needs buffers of its own size
+                part_rgb = np.empty((height, width * count, 3), dtype=np.uint8)
+                part_depth = np.empty((height, width * count), dtype=np.float32)
+                mujoco.mjr_readPixels(part_rgb, part_depth, used, ctx)
+                big_rgb[k, :, : width * count] = part_rgb
+                big_depth[k, :, : width * count] = part_depth
+        # per-frame haze parameters in the tiled layout [group, 1, tile, 1]
+        pad = groups * tiles - n
+        inv_vis = np.pad(1.0 / frames.visibility, (0, pad), constant_values=1.0)
+        inv_vis = inv_vis.astype(np.float32).reshape(groups, 1, tiles, 1)
+        tiled = (groups, height, tiles, width)
+        fog = self._fog(big_depth, inv_vis.reshape(groups, 1, tiles, 1), tiled)
+        haze_rgb = np.pad(frames.haze, ((0, pad), (0, 0))).astype(np.float32) * 255.0
         if gray:
-            luma = rgb.astype(np.float32) @ _GRAY
-            haze = (frames.haze.astype(np.float32) @ _GRAY * 255.0)[:, None, None]
+            luma = (big_rgb.astype(np.float32) @ _GRAY).reshape(tiled)
+            haze = (haze_rgb @ _GRAY).reshape(groups, 1, tiles, 1)
             luma += (haze - luma) * fog
-            return luma
-        haze = (frames.haze.astype(np.float32) * 255.0)[:, None, None, :]
-        out = rgb.astype(np.float32)
-        out += (haze - out) * fog[..., None]
-        return (out + 0.5).astype(np.uint8)
+            return _untile(luma, n)
+        out = big_rgb.astype(np.float32).reshape(*tiled, 3)
+        out += (haze_rgb.reshape(groups, 1, tiles, 1, 3) - out) * fog[..., None]
+        return _untile((out + 0.5).astype(np.uint8), n)
 
-    def _fog(self, depth: np.ndarray, frames: Frames) -> np.ndarray:
-        """Haze weight per pixel [B, h, w]: eye-space distance / visibility, clipped to 1 (linear
-        fog); the empty background (the sky) gets 1."""
+    def _fog(self, depth: np.ndarray, inv_vis: np.ndarray, shape: tuple) -> np.ndarray:
+        """Haze weight per pixel (in `shape`): eye-space distance / visibility, clipped to 1
+        (linear fog); the empty background (the sky) gets 1."""
         near, far = self.znear, self.zfar
         # MuJoCo's reversed-Z depth map (as in mujoco.Renderer's depth rendering)
         c_coef = np.float32(0.5 * (far + near) / (far - near) - 0.5)
         d_coef = np.float32(far * near / (far - near))
-        inv_vis = (1.0 / frames.visibility).astype(np.float32)[:, None, None]
+        depth = depth.reshape(shape)
         fog = d_coef / (depth + c_coef)
         fog *= inv_vis
         np.minimum(fog, np.float32(1.0), out=fog)
@@ -391,6 +396,14 @@ class Scene(ABC):
         for r in self._renderers.values():
             r.close()
         self._renderers.clear()
+
+
+def _untile(tiled: np.ndarray, n: int) -> np.ndarray:
+    """[group, row, tile, col, ...] read-back layout (bottom row first) -> n frames
+    [n, row, col, ...] top row first."""
+    groups, height, tiles, width = tiled.shape[:4]
+    frames = tiled.swapaxes(1, 2).reshape(groups * tiles, height, width, *tiled.shape[4:])
+    return np.ascontiguousarray(frames[:n, ::-1])
 
 
 # ---- the camera --------------------------------------------------------------------------------------
@@ -513,11 +526,14 @@ class Camera:
     def downsample(self, luma: np.ndarray) -> Tensor:
         """Luma [B, h*f, w*f] in [0, 255] -> area averages of f x f blocks in [-1, 1],
         [B, 1, h, w] float32."""
-        b = luma.shape[0]
-        _, h, w = self.image_shape
         f = self.factor
-        small = luma.reshape(b, h, f, w, f).mean(axis=(2, 4), dtype=np.float32)
-        return torch.from_numpy(small * np.float32(2.0 / 255.0) - np.float32(1.0)).unsqueeze(1)
+        small = np.zeros((luma.shape[0], *self.image_shape[1:]), dtype=np.float32)
+        for i in range(f):  # f * f strided adds beat a reduction over two small axes
+            for j in range(f):
+                small += luma[:, i::f, j::f]
+        small *= np.float32(2.0 / (255.0 * f * f))
+        small -= np.float32(1.0)
+        return torch.from_numpy(small).unsqueeze(1)
 
     def to_image(self, rgb: np.ndarray) -> Tensor:
         """uint8 RGB [B, h*f, w*f, 3] -> grayscale, area-downsampled, [-1, 1] (e.g. a user's
