@@ -113,6 +113,7 @@ gan:
   finetune_from: ${oc.select:task.generator_finetune_from,null}   # minicity: lane
   preview_states: 8        # PNG rows (held-out states)
   preview_samples: 6       # generated images per state (random z)
+  threads: null            # torch CPU threads while this stage trains (null: torch's default)
   progress: true
 # ---- Assumption 1 check (python -m spvt_rl.invert) ------------------------------------------------
 invert:
@@ -123,18 +124,21 @@ invert:
   encoder_init: true       # first start at the cGAN encoder's E(o, s)
   max_images: 1000         # held-out images inverted (null: all)
   chunk: 8192              # (image, start) pairs optimised at once
+  threads: null            # torch CPU threads while this stage trains (null: torch's default)
   progress: true
 # ---- anchor controller (python -m spvt_rl.pretrain) -----------------------------------------------
 pretrain:
   method: auto             # auto: imitation when the task has an expert, else ppo
-  n: 30000                 # (true image, expert action) pairs (paper: 30,000)
+  n: 30000                 # (true image, expert action) pairs (paper: 30,000); not with finetune_from
   epochs: 200              # paper: 200
   batch_size: 256          # paper: 256
   lr: 5.0e-4               # paper: 5e-4
   weight_decay: 0.0
   val_fraction: 0.1
+  finetune_from: ${oc.select:task.generator_finetune_from,null}   # minicity: start from lane's anchor
   rollout_episodes: 20     # closed-loop summary on the true camera
   rollout_steps: 200
+  threads: null            # torch CPU threads while this stage trains (null: torch's default)
   progress: true
   ppo:                     # drone (paper appendix table)
     obs: camera            # camera | generator (g with fresh z per step)

@@ -13,3 +13,17 @@ train:                   # SPVT training (spvt_rl.train): a few minutes for lane
 adaptive:
   s0_size: 2000
   capacity: 400
+gan:                     # fit_generator: about 5 minutes for lane on 2 CPU cores
+  epochs: 20
+invert:
+  restarts: 4
+  steps: 200
+  max_images: 500
+pretrain:                # anchor: about a minute for lane (imitation), minutes for the drone (PPO)
+  n: ${data.n}           # reuse the generator's dataset (no second rendering)
+  epochs: 40
+  ppo:
+    warmup_frames: 2000
+    frames_per_batch: 2000
+    epochs: 10
+    total_frames: 20000

@@ -24,3 +24,25 @@ train:                   # SPVT training (spvt_rl.train): seconds
 adaptive:
   s0_size: 32
   capacity: 8
+gan:                     # fit_generator: seconds
+  epochs: 2
+  batch_size: 32
+  preview_states: 3
+  preview_samples: 3
+invert:
+  restarts: 2
+  steps: 20
+  max_images: 16
+pretrain:                # anchor: seconds
+  n: ${data.n}           # reuse the generator's dataset
+  epochs: 3
+  batch_size: 32
+  rollout_episodes: 2
+  rollout_steps: 20
+  ppo:
+    num_envs: 2
+    warmup_frames: 32
+    frames_per_batch: 32
+    minibatch_size: 16
+    epochs: 2
+    total_frames: 64

@@ -146,6 +146,7 @@ def make_collector(
         total_frames=int(total_frames),
         device=device,
         exploration_type=InteractionType.RANDOM,
+        auto_register_policy_transforms=False,  # the actor is stateless (no InitTracker needed)
     )
 
 

@@ -1,0 +1,75 @@
+"""The generator stage: build once, reuse, outputs, CNN for the drone, minicity transfer."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+import spvt_rl.fit_generator as fg
+from spvt_rl.config import compose
+from spvt_rl.models.cnn_generator import CNNGenerator
+from spvt_rl.models.generator import MLPGenerator
+
+
+@pytest.fixture(scope="module")
+def home(tmp_path_factory):
+    """One stage cache for the module: later tests reuse the lane artifacts of earlier ones."""
+    return tmp_path_factory.mktemp("spvt-home")
+
+
+def _cfg(home, *overrides: str):
+    return compose(["preset=smoke", f"home={home}", *overrides])
+
+
+def test_lane_generator_stage_builds_once_and_is_reused(home, tmp_path, monkeypatch, capsys):
+    cfg = _cfg(home, "task=lane")
+    path = fg.run(cfg, tmp_path / "run1")
+    for name in (fg.GENERATOR_FILE, fg.ENCODER_FILE, fg.HELDOUT_FILE, fg.PREVIEW_FILE):
+        assert (path / name).is_file(), name
+    metrics = json.loads((path / fg.METRICS_FILE).read_text())
+    assert metrics["n_train"] + metrics["n_heldout"] == cfg.data.n
+    assert metrics["recon_mse"] > 0 and metrics["mean_image_mse"] > 0
+    assert (tmp_path / "run1" / fg.PREVIEW_FILE).is_file()
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a cached generator was trained again")
+
+    monkeypatch.setattr(fg, "_build_generator", no_training)
+    assert fg.run(cfg, tmp_path / "run2") == path
+    assert "reusing" in capsys.readouterr().out
+
+    g = fg.ensure_generator(cfg)
+    assert isinstance(g, MLPGenerator) and not g.training
+    assert g.artifact_dir == path
+    task_cond = torch.zeros(3, g.condition_dim)
+    task_cond[:, 2] = 1.0  # town 1
+    out = g(torch.zeros(3, g.latent_dim), task_cond)
+    assert out.shape == (3, 1, 8, 16)
+    # a different GAN setting is a different artifact
+    assert (
+        fg.generator_stage(_cfg(home, "task=lane", "gan.l1_weight=5")).key
+        != fg.generator_stage(cfg).key
+    )
+
+
+def test_drone_gets_the_cnn_generator(home, tmp_path):
+    cfg = _cfg(home, "task=drone", "data.n=40", "gan.epochs=1")
+    fg.run(cfg, tmp_path)
+    g = fg.ensure_generator(cfg)
+    assert isinstance(g, CNNGenerator)
+    assert g(torch.zeros(2, 10), torch.zeros(2, 7)).shape == (2, 1, 64, 64)
+
+
+def test_minicity_fine_tunes_the_lane_generator(home, tmp_path, capsys):
+    lane = fg.generator_artifact(_cfg(home, "task=lane"))  # built by the first test
+    capsys.readouterr()
+    cfg = _cfg(home, "task=minicity", "data.n=40")
+    path = fg.run(cfg, tmp_path)
+    out = capsys.readouterr().out
+    assert "fine-tuning from lane" in out
+    metrics = json.loads((path / fg.METRICS_FILE).read_text())
+    assert metrics["finetuned_from"] == "lane"
+    assert f"fine-tuning from lane ({lane})" in out
+    assert lane != path

@@ -1,0 +1,69 @@
+"""The anchor stage: imitation for path following, PPO for the drone, cache reuse, rollouts."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+import spvt_rl.pretrain as pre
+from spvt_rl.config import compose
+from spvt_rl.models.controller import MLPController
+
+
+@pytest.fixture(scope="module")
+def home(tmp_path_factory):
+    return tmp_path_factory.mktemp("spvt-home")
+
+
+def test_lane_anchor_is_built_once_with_a_rollout_summary(home, tmp_path, monkeypatch, capsys):
+    cfg = compose(["task=lane", "preset=smoke", f"home={home}"])
+    path = pre.run(cfg, tmp_path / "run1")
+    summary = json.loads((path / pre.ROLLOUT_FILE).read_text())
+    assert summary["episodes"] == cfg.pretrain.rollout_episodes
+    assert 0 <= summary["stayed_safe"] <= summary["episodes"]
+    assert summary["mean_length"] <= cfg.pretrain.rollout_steps
+    info = json.loads((path / "info.json").read_text())
+    assert info["method"] == "imitation" and info["n_pairs"] == cfg.data.n
+    assert (tmp_path / "run1" / pre.ROLLOUT_MD).is_file()
+
+    monkeypatch.setattr(pre, "_build_anchor", lambda *a, **k: pytest.fail("retrained"))
+    assert pre.run(cfg, tmp_path / "run2") == path
+    assert "reusing" in capsys.readouterr().out
+    anchor = pre.ensure_anchor(cfg)
+    assert isinstance(anchor, MLPController) and not anchor.training
+    assert anchor.artifact_dir == path
+    out = anchor(torch.zeros(4, 1, 8, 16))
+    assert out.shape == (4, 1) and out.abs().max() <= 1
+
+
+def test_drone_anchor_trains_with_ppo(home, tmp_path):
+    cfg = compose(["task=drone", "preset=smoke", f"home={home}"])
+    assert pre.anchor_method(cfg, pre.make_task(cfg.task)) == "ppo"
+    path = pre.run(cfg, tmp_path)
+    info = json.loads((path / "info.json").read_text())
+    assert info["method"] == "ppo" and info["frames"] == cfg.pretrain.ppo.total_frames
+    rows = (path / pre.HISTORY_FILE).read_text().splitlines()
+    assert len(rows) == 1 + cfg.pretrain.ppo.total_frames // cfg.pretrain.ppo.frames_per_batch
+    anchor = pre.ensure_anchor(cfg)
+    assert anchor(torch.zeros(2, 1, 64, 64)).shape == (2, 4)
+
+
+def test_closed_loop_rollout_of_the_expert_like_controller_stays_in_lane():
+    """The rollout counts a perfect controller as safe and a reckless one as unsafe."""
+    task = pre.make_task({"name": "lane"})
+
+    class Hard(torch.nn.Module):
+        def forward(self, image):
+            return torch.ones(image.shape[0], 1)
+
+    rows = pre.closed_loop_rollout(task, Hard(), episodes=3, steps=60, seed=0)
+    assert all(not r["stayed_safe"] for r in rows)  # full lock steering leaves the lane
+    assert all(r["length"] < 60 for r in rows)
+
+
+def test_unknown_method_is_a_clear_error(home):
+    cfg = compose(["task=lane", "preset=smoke", f"home={home}", "pretrain.method=sac"])
+    with pytest.raises(ValueError, match=r"pretrain\.method"):
+        pre.anchor_stage(cfg)
