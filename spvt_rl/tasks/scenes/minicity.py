@@ -157,12 +157,13 @@ def build_minicity_xml() -> str:
 
 
 class MiniCityScene(PathScene):
-    """Camera 0.3 m above the mat on the 1:10 car, looking down its lane."""
+    """Wide-angle camera on a 0.5 m mast on the 1:10 car, looking down its lane (the 2.4 m
+    lanes would leave the lines outside a lower, narrower view)."""
 
-    camera_height = 0.3
+    camera_height = 0.5
     camera_forward = 0.1
-    camera_tilt = 0.2
-    fovy = (48.0, 52.0)
+    camera_tilt = 0.3
+    fovy = (56.0, 60.0)
     jitter_pos = 0.01
     jitter_rot = 0.02
     wrap = WRAP
