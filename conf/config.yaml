@@ -31,7 +31,8 @@ hydra:
 # ---- image-state datasets (python -m spvt_rl.collect; a cached `dataset` stage) -----------------
 data:
   source: render           # render (the task's MuJoCo camera) | folder (your images + states.csv)
-  n: ${oc.select:task.data_n,20000}   # images to render (taxi, lane, drone 20,000; minicity 400)
+  n: ${oc.select:task.data_n,20000}   # images to render (taxi, lane, drone 20,000; minicity 400);
+                           # a folder source imports all rows of its states.csv
   path: null               # folder source: directory with states.csv and PNG / NPY images
   batch: 256               # frames per render call
   preview_states: 6        # preview.png rows (states) ...

@@ -15,13 +15,14 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from spvt_rl.config import hydra_command
-from spvt_rl.data.dataset import PREVIEW_FILE, ensure_dataset
+from spvt_rl.data.dataset import PREVIEW_FILE, dataset_stage, ensure_dataset
 
 
 def run(cfg: DictConfig, out_dir: Path) -> Path:
     """Build or reuse the dataset of `cfg`; returns its folder."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    cached = dataset_stage(cfg).is_complete()
     start = time.perf_counter()
     data = ensure_dataset(cfg)
     seconds = time.perf_counter() - start
@@ -34,8 +35,7 @@ def run(cfg: DictConfig, out_dir: Path) -> Path:
         f"- folder: `{data.path}`",
         f"- source: {meta.get('source')}, {len(data)} images {data.image_shape}, "
         f"states {', '.join(data.state_names)}",
-        f"- this run: {seconds:.1f} s"
-        + (" (reused the cached stage)" if seconds < 0.5 * meta.get("render_seconds", 1e9) else ""),
+        f"- this run: {seconds:.1f} s" + (" (reused the cached stage)" if cached else ""),
     ]
     if "frames_per_second" in meta:
         lines.append(

@@ -246,6 +246,12 @@ def import_folder(
     states = task.from_user_units(states)
     if not bool(torch.isfinite(states).all()):
         raise DatasetError(f"{folder / STATES_CSV}: states are not finite after unit conversion")
+    check = getattr(task, "check_states", None)  # task-specific rules (lane: one-hot town)
+    if check is not None:
+        try:
+            check(states)
+        except ValueError as err:
+            raise DatasetError(f"{folder / STATES_CSV}: {err}") from None
     stored = encode_images(images) if dtype == torch.uint8 else images.to(torch.float16)
     _memmap(out, stored, states.to(torch.float32))
     info = {"source": "folder", "folder": str(folder.resolve()), "files": len(files)}

@@ -76,6 +76,10 @@ class LaneTask(PathFollowingTask):
             raise ValueError(f"lane state {bad} has no one-hot town context: {ctx[bad].tolist()}")
         return ctx.argmax(dim=1)
 
+    def check_states(self, states: Tensor) -> None:
+        """Raise a ValueError unless every state has a one-hot town context."""
+        self.town_index(states)
+
     def build_scenes(self) -> list:
         return [TownScene(k) for k in range(N_TOWNS)]
 

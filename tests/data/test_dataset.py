@@ -246,3 +246,15 @@ def test_config_errors(tmp_path):
         ensure_dataset(_cfg(tmp_path, "task=taxi", "data.source=web"))
     with pytest.raises(ValueError, match=r"data\.n"):
         ensure_dataset(_cfg(tmp_path, "task=taxi", "data.n=0"))
+
+
+def test_lane_import_needs_a_one_hot_town(tmp_path):
+    task = make_task({"name": "lane"})
+    images = torch.zeros(2, 1, 8, 16)
+    states = torch.tensor([[0.1, 0.0, 1, 0, 0, 0], [0.2, 0.0, 0, 0.5, 0.5, 0]])
+    folder = tmp_path / "lane"
+    _write_folder(folder, images, states, list(task.state_names))
+    with pytest.raises(DatasetError, match="one-hot"):
+        _import(task, folder, tmp_path)
+    _write_folder(folder, images, states[:1], list(task.state_names))
+    assert _import(task, folder, tmp_path)["files"] == 1
