@@ -442,8 +442,7 @@ def save_render_preview(
         axes[2 * r + 1, 0].set_ylabel(f"{h}x{w}", fontsize=7)
         axes[2 * r, cols // 2].set_title(_state_label(task, chosen[r]), fontsize=7)
     fig.suptitle(f"{task.name}: rows = states, columns = perceptual environments omega", fontsize=8)
-    fig.subplots_adjust(top=0.95)
-    fig.tight_layout(pad=0.3, h_pad=0.2, w_pad=0.2)
+    fig.tight_layout(pad=0.3, h_pad=0.2, w_pad=0.2, rect=(0, 0, 1, 1 - 0.3 / fig.get_figheight()))
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
