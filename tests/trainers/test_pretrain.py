@@ -67,3 +67,21 @@ def test_unknown_method_is_a_clear_error(home):
     cfg = compose(["task=lane", "preset=smoke", f"home={home}", "pretrain.method=sac"])
     with pytest.raises(ValueError, match=r"pretrain\.method"):
         pre.anchor_stage(cfg)
+
+
+def test_ppo_on_generator_observations(home, tmp_path):
+    """`pretrain.ppo.obs=generator`: PPO trains on g(z, s) images (here lane's smoke generator)."""
+    cfg = compose(
+        [
+            "task=lane",
+            "preset=smoke",
+            f"home={home}",
+            "pretrain.method=ppo",
+            "pretrain.ppo.obs=generator",
+        ]
+    )
+    path = pre.run(cfg, tmp_path)
+    info = json.loads((path / "info.json").read_text())
+    assert info["method"] == "ppo" and info["frames"] == cfg.pretrain.ppo.total_frames
+    camera = compose(["task=lane", "preset=smoke", f"home={home}", "pretrain.method=ppo"])
+    assert pre.anchor_stage(camera).key != pre.anchor_stage(cfg).key
