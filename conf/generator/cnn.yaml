@@ -7,4 +7,4 @@ base_channels: 24
 n_res_blocks: 2
 n_upsample: 3
 init: xavier_uniform
-quick_epochs: 3            # cGAN epochs at preset=quick (64x64 CNN: CPU-heavy)
+quick_epochs: 2            # cGAN epochs at preset=quick (64x64 CNN: CPU-heavy, minutes per epoch)

@@ -14,7 +14,7 @@ adaptive:
   s0_size: 2000
   capacity: 400
 gan:                     # fit_generator: about 5 minutes for lane on 2 CPU cores
-  epochs: ${oc.select:generator.quick_epochs,20}   # mlp: 20, cnn (drone): 3
+  epochs: ${oc.select:generator.quick_epochs,12}   # mlp: 12, cnn (drone): 2
 invert:
   restarts: 4
   steps: 200
