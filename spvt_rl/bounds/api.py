@@ -7,9 +7,13 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from spvt_rl.bounds.chain import find_chain
 from spvt_rl.bounds.crown import Propagator, Settings
 from spvt_rl.bounds.errors import BoundsError
 from spvt_rl.bounds.graph import build_graph
+
+#: Default samples per pass for dense chains (MLPs) when `max_batch` is not given.
+AUTO_CHAIN_BATCH = 256
 
 #: method name -> (how intermediate bounds are computed, how the output is bounded)
 METHODS = {
@@ -89,6 +93,7 @@ def compute_bounds(
     alpha_lr: float = 0.5,
     alpha_lr_decay: float = 0.98,
     smooth_s_shaped: bool = False,
+    fast_path: bool = True,
 ) -> tuple[Tensor, Tensor]:
     """Elementwise bounds on `module(x)` for every `x` in the per-sample boxes.
 
@@ -104,7 +109,8 @@ def compute_bounds(
         intersect: intersect every CROWN bound (intermediate and final) with its IBP bound and
             the final one with the last activation's natural range (tanh: [-1, 1]). `False`
             gives the raw CROWN result, as other CROWN implementations report it.
-        max_batch: process at most this many samples at a time (caps memory).
+        max_batch: process at most this many samples at a time (caps memory). Default: all
+            at once, or 256 for dense chains (MLPs), whose fast pass stores per-sample matrices.
         max_spec: at most this many neurons per backward pass (default: from the budget).
         memory_budget_mb: target size of one coefficient tensor when choosing `max_spec`.
         sparse: bound a pre-activation that feeds only ReLUs by CROWN only where IBP cannot
@@ -117,6 +123,8 @@ def compute_bounds(
             per-step decay for alpha-crown.
         smooth_s_shaped: tanh/sigmoid relaxation variant of auto_LiRPA's newest release
             (midpoint tangent when valid); default off = the classic CROWN relaxation.
+        fast_path: use the exact dense-chain pass for MLP-shaped graphs (same bounds up to
+            rounding, much faster); False forces the generic backward pass.
 
     Returns:
         `(lb, ub)` shaped like `module(x)`; differentiable w.r.t. the module's parameters.
@@ -149,6 +157,7 @@ def compute_bounds(
         alpha_iterations=int(alpha_iterations),
         alpha_lr=float(alpha_lr),
         alpha_lr_decay=float(alpha_lr_decay),
+        fast_path=bool(fast_path),
     )
     device = lows[0].device
     for p in list(module.parameters()) + list(module.buffers()):
@@ -168,7 +177,13 @@ def _run(module, lows, highs, settings, max_batch, smooth) -> tuple[Tensor, Tens
     centres = [(lo + hi) / 2 for lo, hi in zip(lows, highs)]
     graph = build_graph(module, centres, lows[0].dtype, smooth)
     batch = lows[0].shape[0]
-    step = batch if max_batch is None else int(max_batch)
+    if max_batch is None:
+        # The dense-chain pass keeps per-sample coefficient matrices: cap the chunk so they
+        # stay around a hundred MB; the generic pass caps memory by chunking rows instead.
+        chain = settings.fast_path and settings.final != "ibp" and find_chain(graph) is not None
+        step = min(batch, AUTO_CHAIN_BATCH) if chain else batch
+    else:
+        step = int(max_batch)
     out_lo, out_hi = [], []
     for k in range(0, batch, step):
         boxes = [(lo[k : k + step], hi[k : k + step]) for lo, hi in zip(lows, highs)]

@@ -21,9 +21,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from spvt_rl.bounds.chain import ChainPath, box_exact, find_chain
 from spvt_rl.bounds.graph import BoundGraph
 from spvt_rl.bounds.ops.activation import ActivationOp, Relaxation, ReLUOp
-from spvt_rl.bounds.ops.base import AffineOp, ConstantOp, InputOp, Interval, flat_sum
+from spvt_rl.bounds.ops.base import AffineOp, ConstantOp, InputOp, Interval, concretize, flat_sum
 from spvt_rl.bounds.ops.linear import DenseOp
 
 
@@ -41,6 +42,7 @@ class Settings:
     alpha_iterations: int = 20
     alpha_lr: float = 0.5
     alpha_lr_decay: float = 0.98
+    fast_path: bool = True
 
 
 class Propagator:
@@ -56,6 +58,8 @@ class Propagator:
         self._relax: dict[int, Relaxation] = {}
         self._ancestors: dict[int, list[int]] = {}
         self.stats: dict[str, int] = {"rows": 0}
+        chain = find_chain(graph) if settings.fast_path else None
+        self.chain = ChainPath(self, chain) if chain is not None else None
 
     # --- forward walk ------------------------------------------------------------------------
     def run(self) -> Interval:
@@ -100,6 +104,8 @@ class Propagator:
     def crown_intermediate(self, i: int, ibp: Interval) -> Interval:
         """CROWN bounds of pre-activation node `i` (only unstable neurons if it feeds ReLUs)."""
         s = self.settings
+        if box_exact(self.graph, i):
+            return ibp  # one affine map of the input box: IBP is exact
         lo, hi = ibp
         shape = lo.shape
         lo_f, hi_f = lo.reshape(self.batch, -1), hi.reshape(self.batch, -1)
@@ -117,7 +123,7 @@ class Propagator:
                 idx = order[:, :r]
                 valid = torch.arange(r, device=lo.device)[None, :] < counts[:, None]
                 write = torch.where(valid, idx, n)  # column n is a scratch slot
-            c_lo, c_hi = self.rows_bounds(i, idx)
+            c_lo, c_hi = self.rows_bounds(i, idx, valid=valid)
             pad = torch.zeros(self.batch, 1, dtype=lo.dtype, device=lo.device)
             new_lo = torch.cat([lo_f, pad], 1).scatter(1, write, c_lo)[:, :n]
             new_hi = torch.cat([hi_f, pad], 1).scatter(1, write, c_hi)[:, :n]
@@ -139,13 +145,22 @@ class Propagator:
         per_row = 2 * width * item * self.batch  # two rows (lower, upper) per neuron
         return max(1, s.memory_budget // per_row)
 
-    def rows_bounds(self, start: int, idx: Tensor, alphas=None) -> Interval:
-        """Lower/upper CROWN bounds of neurons `idx` [Bx, R] (flat indices) of node `start`."""
-        chunk = self._row_chunk(start)
+    def rows_bounds(self, start: int, idx: Tensor, alphas=None, valid=None) -> Interval:
+        """Lower/upper CROWN bounds of neurons `idx` [Bx, R] (flat indices) of node `start`;
+        `valid` [B, R] optionally marks the rows that matter (the rest may be left at 0)."""
+        use_chain = alphas is None and self.chain is not None and start in self.chain.layer_of
+        if use_chain:  # works in small sample groups: memory is no concern
+            chunk = idx.shape[1] if self.settings.max_spec is None else int(self.settings.max_spec)
+        else:
+            chunk = self._row_chunk(start)
         lows, highs = [], []
         for k in range(0, idx.shape[1], chunk):
             part = idx[:, k : k + chunk]
-            val = self.backward(start, part, alphas)
+            if use_chain:
+                part_valid = None if valid is None else valid[:, k : k + chunk]
+                val = self.chain.rows(start, part, part_valid)
+            else:
+                val = self.backward(start, part, alphas)
             r = part.shape[1]
             lows.append(val[:, :r])
             highs.append(-val[:, r:])
@@ -209,7 +224,7 @@ class Propagator:
                 continue
             op = ops[node]
             if isinstance(op, InputOp):
-                total = total + _concretize(A, *self.boxes[op.index])
+                total = total + concretize(A, *self.boxes[op.index])
             elif isinstance(op, ConstantOp):
                 total = total + flat_sum(A * op.value)
             elif isinstance(op, ActivationOp):
@@ -237,6 +252,9 @@ class Propagator:
     def final_bounds(self, out: int, n: int) -> Interval:
         if self.settings.final == "alpha":
             return self.alpha_bounds(out, n)
+        if self.chain is not None:
+            val = self.chain.output_rows()
+            return val[:, :n], -val[:, n:]
         return self.all_bounds(out, n)
 
     def alpha_bounds(self, out: int, n: int) -> Interval:
@@ -315,18 +333,6 @@ def _apply_relaxation(A: Tensor, rel: Relaxation) -> tuple[Tensor, Tensor]:
     if rel.ub is not None:
         bias = bias + flat_sum(neg * rel.ub)
     return A_new, bias
-
-
-def _concretize(A: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
-    """min over the box of the rows A . x: A . c - |A| . r, per sample -> [B, R]."""
-    c = ((lo + hi) / 2).flatten(1)
-    rad = ((hi - lo) / 2).flatten(1)
-    A2 = A.flatten(2)
-    if A2.shape[0] == 1:
-        return (c @ A2[0].T) - (rad @ A2[0].abs().T)
-    return torch.bmm(A2, c.unsqueeze(-1)).squeeze(-1) - torch.bmm(
-        A2.abs(), rad.unsqueeze(-1)
-    ).squeeze(-1)
 
 
 def _numel(shape: tuple[int, ...]) -> int:

@@ -47,7 +47,7 @@ def test_width_gradient_matches_finite_differences(method):
                 down = float(loss())
                 flat[k] = old
             fd = (up - down) / (2 * eps)
-            assert abs(fd - float(g.view(-1)[k])) <= 1e-5 * (1 + abs(fd)), (p.shape, k)
+            assert abs(fd - float(g.reshape(-1)[k])) <= 1e-5 * (1 + abs(fd)), (p.shape, k)
             checked += 1
     assert checked >= 10
 

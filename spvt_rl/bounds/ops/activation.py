@@ -92,8 +92,14 @@ class ReLUOp(ActivationOp):
     def relax(self, lo: Tensor, hi: Tensor) -> Relaxation:
         s = self.negative_slope
         uw, ub = self._upper(lo, hi)
-        lw = torch.where(uw > 0.5, 1.0, s).to(uw.dtype)
-        lw = torch.where(lo >= 0, 1.0, torch.where(hi <= 0, s, lw))
+        one = torch.ones_like(uw)
+        leak = torch.full_like(uw, s)
+        lw = torch.where(uw > 0.5, one, leak)
+        # stable neurons: exactly the identity (l >= 0) or the leak (u <= 0)
+        active, dead = lo >= 0, hi <= 0
+        lw = torch.where(active, one, torch.where(dead, leak, lw))
+        uw = torch.where(active, one, torch.where(dead, leak, uw))
+        ub = torch.where(active | dead, torch.zeros_like(ub), ub)
         return Relaxation(lw, None, uw, ub)
 
     def alpha_init(self, lo: Tensor, hi: Tensor, rows: int) -> Tensor:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import torch
 from torch import Tensor
 
 Interval = tuple[Tensor, Tensor]
@@ -59,3 +60,18 @@ class AffineOp(Op):
 def flat_sum(x: Tensor, start: int = 2) -> Tensor:
     """Sum over all dimensions from `start` on (the per-sample feature dimensions of `A`)."""
     return x.flatten(start).sum(-1) if x.dim() > start else x
+
+
+def concretize(A: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
+    """min over the box [lo, hi] of the rows A . x, per sample: A . c - |A| . r -> [B, R].
+
+    `A` is [Bx, R, *shape] (Bx = 1: the same rows for every sample), `lo`/`hi` [B, *shape].
+    """
+    c = ((lo + hi) / 2).flatten(1)
+    rad = ((hi - lo) / 2).flatten(1)
+    A2 = A.flatten(2)
+    if A2.shape[0] == 1:
+        return (c @ A2[0].T) - (rad @ A2[0].abs().T)
+    return torch.bmm(A2, c.unsqueeze(-1)).squeeze(-1) - torch.bmm(
+        A2.abs(), rad.unsqueeze(-1)
+    ).squeeze(-1)

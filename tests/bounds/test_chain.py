@@ -1,0 +1,46 @@
+"""The dense-chain fast path computes exactly the generic backward CROWN bounds."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from spvt_rl.bounds import compute_bounds
+from spvt_rl.bounds.chain import find_chain
+from spvt_rl.bounds.graph import build_graph
+from tests.bounds.nets import build, random_boxes
+
+CHAINS = ("relu_mlp", "leaky_mlp", "tanh_mlp", "sigmoid_mlp", "batchnorm_mlp", "two_input")
+
+
+@pytest.mark.parametrize("family", CHAINS)
+@settings(max_examples=6, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_fast_path_equals_generic_pass(family, seed):
+    gen = torch.Generator().manual_seed(seed)
+    net, shapes = build(family, gen)
+    lows, highs = random_boxes(shapes, 7, gen, max_radius=1.5)
+    lo = lows[0] if len(lows) == 1 else tuple(lows)
+    hi = highs[0] if len(highs) == 1 else tuple(highs)
+    for method in ("crown", "crown-ibp"):
+        for intersect in (True, False):
+            kw = dict(intersect=intersect, max_batch=5)
+            fast = compute_bounds(net, lo, hi, method, **kw)
+            slow = compute_bounds(net, lo, hi, method, fast_path=False, **kw)
+            assert torch.allclose(fast[0], slow[0], atol=1e-11, rtol=0)
+            assert torch.allclose(fast[1], slow[1], atol=1e-11, rtol=0)
+
+
+def test_chain_detection():
+    gen = torch.Generator().manual_seed(0)
+    for family in CHAINS:
+        net, shapes = build(family, gen)
+        centres = [torch.zeros(1, *s, dtype=torch.float64) for s in shapes]
+        assert find_chain(build_graph(net, centres, torch.float64, False)) is not None, family
+    for family in ("conv", "residual", "functional"):
+        net, shapes = build(family, gen)
+        centres = [torch.zeros(1, *s, dtype=torch.float64) for s in shapes]
+        graph = build_graph(net, centres, torch.float64, False)
+        assert find_chain(graph) is None, family

@@ -1,0 +1,191 @@
+"""Benchmark of spvt_rl.bounds.compute_bounds: milliseconds per sample and peak memory.
+
+Cases:
+  carla  the authors' CARLA generator + controller (../shared/reference/spvt_carla), batch 2000,
+         z in [-0.8, 0.8]^10, state box of width (2 cm, 0.5 deg) around the released states;
+  drone  a drone-sized CNN generator (7-dim state + 10-dim latent -> 64x64, base 24 channels,
+         2 residual blocks, BatchNorm2d, ConvTranspose2d; the project's CNNGenerator) followed by
+         an MLP controller (512, 512, 512, 100) -> 4, batch 32.
+
+Each (case, method) runs in its own subprocess so its peak resident memory is its own; the
+table shows the time of the best of `--repeat` runs and the peak RSS above the process's
+baseline after loading the models. Usage (from the repository root):
+
+    python tools/bench_bounds.py                       # both cases, all four methods
+    python tools/bench_bounds.py --cases carla --methods crown --repeat 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+METHODS = ("ibp", "crown", "crown-ibp", "alpha-crown")
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _carla_case(reference_dir: Path, batch: int):
+    import math
+
+    import torch
+
+    from spvt_rl.models.closed_loop import PerceptionController
+    from spvt_rl.models.reference import (
+        load_reference_controller,
+        load_reference_generator,
+        load_reference_states,
+    )
+
+    module = PerceptionController(
+        load_reference_generator(reference_dir), load_reference_controller(reference_dir)
+    ).eval()
+    states = load_reference_states(reference_dir)[:batch]
+    half = torch.tensor([0.02, math.radians(0.5)]) / 2  # width (2 cm, 0.5 deg) in SI
+    z_lo, z_hi = torch.full((batch, 10), -0.8), torch.full((batch, 10), 0.8)
+    return module, (z_lo, states - half), (z_hi, states + half)
+
+
+def _drone_case(batch: int):
+    import torch
+
+    from spvt_rl.models.closed_loop import PerceptionController
+    from spvt_rl.models.cnn_generator import CNNGenerator
+    from spvt_rl.models.controller import MLPController
+
+    torch.manual_seed(0)
+    g = CNNGenerator(10, 7, image_shape=(1, 64, 64), embed_dim=128, base_channels=24,
+                     n_res_blocks=2)  # fmt: skip
+    c = MLPController((1, 64, 64), 4, hidden=(512, 512, 512, 100))
+    module = PerceptionController(g, c)
+    with torch.no_grad():  # realistic BatchNorm statistics: a few training-mode passes
+        module.train()
+        for _ in range(3):
+            module(torch.rand(64, 10) * 1.6 - 0.8, torch.randn(64, 7) * 0.5)
+    module.eval()
+    s = torch.randn(batch, 7) * 0.5
+    half = torch.full((batch, 7), 0.01)
+    z_lo, z_hi = torch.full((batch, 10), -0.8), torch.full((batch, 10), 0.8)
+    return module, (z_lo, s - half), (z_hi, s + half)
+
+
+def worker(args: argparse.Namespace) -> None:
+    import torch
+
+    from spvt_rl.bounds import compute_bounds
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.case == "carla":
+        module, lo, hi = _carla_case(Path(args.reference_dir), args.batch)
+    else:
+        module, lo, hi = _drone_case(args.batch)
+    options = json.loads(args.options)
+    base = _rss_mb()
+    times = []
+    with torch.no_grad():
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            lb, ub = compute_bounds(module, lo, hi, args.method, **options)
+            times.append(time.perf_counter() - t0)
+    batch = lo[0].shape[0]
+    print(
+        json.dumps(
+            {
+                "ms_per_sample": min(times) / batch * 1e3,
+                "seconds": min(times),
+                "peak_mb": _peak_rss_mb() - base,
+                "mean_width": float((ub - lb).mean()),
+            }
+        )
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    parser.add_argument("--reference-dir", default=str(REPO_ROOT.parent / "shared/reference/spvt_carla"),
+                        help="folder with the authors' CARLA models (default: ../shared/...)")  # fmt: skip
+    parser.add_argument(
+        "--cases", nargs="+", default=["carla", "drone"], choices=["carla", "drone"]
+    )
+    parser.add_argument("--methods", nargs="+", default=list(METHODS))
+    parser.add_argument("--carla-batch", type=int, default=2000)
+    parser.add_argument("--drone-batch", type=int, default=32)
+    parser.add_argument("--repeat", type=int, default=2, help="runs per entry (best is shown)")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    parser.add_argument("--options", default="{}", help="JSON keyword options for compute_bounds")
+    parser.add_argument("--drone-options", default='{"max_batch": 8}',
+                        help="JSON options added for the drone case")  # fmt: skip
+    parser.add_argument("--timeout", type=float, default=1800, help="seconds per entry")
+    parser.add_argument("--worker", nargs=2, metavar=("CASE", "METHOD"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker:
+        args.case, args.method = args.worker
+        args.batch = args.carla_batch if args.case == "carla" else args.drone_batch
+        worker(args)
+        return
+
+    import torch
+
+    print(f"torch {torch.__version__}, {args.threads or torch.get_num_threads()} threads, "
+          f"load average {os.getloadavg()[0]:.2f} at start")  # fmt: skip
+    rows = []
+    for case in args.cases:
+        if case == "carla" and not (Path(args.reference_dir) / "mlp_generator.pth").is_file():
+            print(f"skipping carla: reference models not found in {args.reference_dir}")
+            continue
+        batch = args.carla_batch if case == "carla" else args.drone_batch
+        options = json.loads(args.options)
+        if case == "drone":
+            options.update(json.loads(args.drone_options))
+        for method in args.methods:
+            cmd = [sys.executable, __file__, "--worker", case, method,
+                   "--reference-dir", args.reference_dir, "--carla-batch", str(args.carla_batch),
+                   "--drone-batch", str(args.drone_batch), "--repeat", str(args.repeat),
+                   "--threads", str(args.threads), "--options", json.dumps(options)]  # fmt: skip
+            print(f"  running {case} / {method} (batch {batch}, options {options}) ...", flush=True)
+            try:
+                done = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
+            except subprocess.TimeoutExpired:
+                rows.append((case, method, batch, None, f"timeout > {args.timeout:.0f} s"))
+                continue
+            if done.returncode != 0:
+                rows.append((case, method, batch, None, done.stderr.strip().splitlines()[-1]))
+                continue
+            rows.append((case, method, batch, json.loads(done.stdout.strip().splitlines()[-1]), ""))
+    print(f"\nload average {os.getloadavg()[0]:.2f} at end\n")
+    print("| case | method | batch | ms/sample | total s | peak MB | mean width |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
+    for case, method, batch, res, note in rows:
+        if res is None:
+            print(f"| {case} | {method} | {batch} | - | - | - | {note} |")
+        else:
+            print(
+                f"| {case} | {method} | {batch} | {res['ms_per_sample']:.3f} | {res['seconds']:.2f} "
+                f"| {res['peak_mb']:.0f} | {res['mean_width']:.4f} |"
+            )
+
+
+if __name__ == "__main__":
+    main()
