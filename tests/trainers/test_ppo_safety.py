@@ -77,3 +77,43 @@ def test_ppo_settings_validate_and_count_updates():
         PPOSafetySettings.from_mapping({"total_steps": 10, "frames_per_batch": 100})
     with pytest.raises(ValueError, match="obs"):
         PPOSafetySettings.from_mapping({"obs": "lidar"})
+
+
+def _ppo_trainer(tmp_path, **overrides):
+    from spvt_rl.trainers.curriculum import Curriculum
+    from spvt_rl.trainers.ppo_safety import PPOSafetySPVT
+    from spvt_rl.trainers.supervised import AdaptiveSettings
+
+    task = TinyLaneTask()
+    gen, anchor = tiny_models(0)
+    values = {
+        "total_steps": 96, "frames_per_batch": 32, "ppo_epochs": 2, "minibatch_size": 16,
+        "safety_batch_size": 4, "num_envs": 4, "obs": "generator", "bounds": "crown",
+        "critic_hidden": (8,), "progress": False, **overrides,
+    }  # fmt: skip
+    settings = PPOSafetySettings.from_mapping(values)
+    adaptive = AdaptiveSettings(s0_size=32, capacity=8, warmup_epochs=1, hard_fraction=0.25)
+    cur = Curriculum(total=settings.updates, k_start=2, k_end=4, ramp_fraction=1.0)
+    return PPOSafetySPVT(
+        task, gen, anchor, settings, adaptive, cur, task.sample_initial_states, seed=0,
+        checkpoint=tmp_path / "ppo.pt",
+    )  # fmt: skip
+
+
+def test_ppo_safety_smoke_run_updates_checkpoints_and_resumes(tmp_path):
+    trainer = _ppo_trainer(tmp_path)
+    anchor_params = [p.detach().clone() for p in trainer.controller.parameters()]
+    trainer.fit(stop_after=2)
+    assert trainer.update == 2 and trainer.frames == 64
+    assert [h["K"] for h in trainer.history] == [2, 3]
+    assert all(h["safety"] > 0 for h in trainer.history)
+    assert trainer.data.hard_size > 0  # safety minibatches fed S_A
+    assert any(
+        not torch.equal(a, p) for a, p in zip(anchor_params, trainer.controller.parameters())
+    )
+    resumed = _ppo_trainer(tmp_path)
+    assert resumed.resume_from(tmp_path / "ppo.pt") and resumed.update == 2
+    for a, b in zip(trainer.controller.parameters(), resumed.controller.parameters()):
+        assert torch.equal(a, b)
+    resumed.fit()
+    assert resumed.finished and resumed.history[-1]["K"] == 4
