@@ -60,6 +60,7 @@ loss:
   lambda_safety: 1.0       # lambda_2 (paper: 1.0)
   perf_target: expert      # imitation target: expert (task.expert_output) | anchor
   bound_options: {}        # extra compute_bounds options inside the loss
+  skip_saturated: true     # no more bound passes once a sample's action box is [-1, 1] (speed)
 adaptive:
   enabled: true            # false: plain uniform batches from S_0 (the ablation without ATD)
   s0_size: 30000           # |S_0| (paper: 30,000 training states)

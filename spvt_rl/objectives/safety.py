@@ -76,6 +76,8 @@ class SafetyLoss(LossModule):
         image_eps: Assumption 1's L-inf epsilon (0: one composed bound pass).
         weight: factor on `loss_safety` (lambda_2).
         bound_options: extra keyword arguments for `compute_bounds`.
+        skip_saturated: no more bound passes for a sample once its action box is [-1, 1]
+            (speed; see `reach_bounds`).
     """
 
     @dataclass
@@ -99,6 +101,7 @@ class SafetyLoss(LossModule):
         image_eps: float = 0.0,
         weight: float = 1.0,
         bound_options: Mapping[str, Any] | None = None,
+        skip_saturated: bool = False,
     ) -> None:
         super().__init__()
         self.generator = frozen_copy(generator)
@@ -110,6 +113,7 @@ class SafetyLoss(LossModule):
         self.image_eps = float(image_eps)
         self.weight = float(weight)
         self.bound_options = dict(bound_options or {})
+        self.skip_saturated = bool(skip_saturated)
         self.horizon = horizon
         # one persistent composition, so the bound engine traces it once (not every step)
         self._composed = (PerceptionController(self.generator, controller),)
@@ -142,13 +146,34 @@ class SafetyLoss(LossModule):
 
     def reach_bounds(self, states: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Step-K box (lo, hi) of every point initial state, and the steps verified safe by
-        this loss's own bounds along the way (diagnostic)."""
+        this loss's own bounds along the way (diagnostic).
+
+        With `skip_saturated`, a sample whose action box already covers the whole output range
+        [-1, 1] takes that range at the later steps without another bound pass: still a sound
+        box and nearly always the one the pass would return (boxes only grow from there), at
+        a fraction of the cost on hopeless samples.
+        """
         check_eval_batchnorm(self.controller, "the controller")
         lo = hi = states
+        batch = states.shape[0]
         safe = self.task.box_is_safe(lo, hi)
-        steps = torch.zeros(states.shape[0], dtype=torch.long, device=states.device)
+        steps = torch.zeros(batch, dtype=torch.long, device=states.device)
+        saturated = torch.zeros(batch, dtype=torch.bool, device=states.device)
+        full = torch.ones(batch, self.task.action_dim, dtype=states.dtype, device=states.device)
         for _ in range(self.horizon):
-            a_lo, a_hi = self.action_bounds(lo, hi)
+            live = (~saturated).nonzero(as_tuple=True)[0]
+            if live.numel() == batch:
+                a_lo, a_hi = self.action_bounds(lo, hi)
+            else:
+                a_lo, a_hi = -full, full
+                if live.numel():
+                    l_lo, l_hi = self.action_bounds(lo[live], hi[live])
+                    a_lo, a_hi = a_lo.index_copy(0, live, l_lo), a_hi.index_copy(0, live, l_hi)
+            if self.skip_saturated:
+                tol = 1e-6
+                saturated = saturated | (
+                    (a_lo.detach() <= -1 + tol) & (a_hi.detach() >= 1 - tol)
+                ).all(dim=1)
             lo, hi = self.task.step_bounds(lo, hi, a_lo, a_hi)
             safe = safe & self.task.box_is_safe(lo, hi).detach()
             steps = steps + safe.long()

@@ -51,6 +51,7 @@ class SupervisedSettings:
     perf_target: str = "expert"
     bounds: str = "crown-ibp"
     image_eps: float = 0.0
+    skip_saturated: bool = False
     progress: bool = True
 
     @classmethod
@@ -162,6 +163,7 @@ class SupervisedSPVT:
             generator, self.controller, task, horizon=curriculum.k_at(0),
             bounds=settings.bounds, image_eps=settings.image_eps,
             weight=settings.lambda_safety, bound_options=bound_options,
+            skip_saturated=settings.skip_saturated,
         )  # fmt: skip
         self.perf_threshold = self._performance_threshold(adaptive, draw_states, anchor)
         self.data = adaptive.build(draw_states, self.data_rng, self.perf_threshold)

@@ -143,3 +143,17 @@ def test_sum_of_losses_trains_the_controller(setup):
         first = losses["safety"].item() if first is None else first
     final = safety(TensorDict({"state": states}, [12]))["safety"].item()
     assert final < 0.8 * first
+
+
+def test_skip_saturated_keeps_the_loss_and_its_soundness(setup):
+    """Saturated samples take the full action range: the same loss here, and still a bound."""
+    task, gen, ctrl, states = setup
+    with torch.no_grad():  # a controller with a huge gain saturates quickly on boxes
+        ctrl.network[-2].weight.mul_(40.0)
+    exact = SafetyLoss(gen, ctrl, task, horizon=6, bounds="crown")
+    fast = SafetyLoss(gen, ctrl, task, horizon=6, bounds="crown", skip_saturated=True)
+    a = exact(TensorDict({"state": states}, [12]))
+    b = fast(TensorDict({"state": states}, [12]))
+    assert (b["sigma_lo"] <= a["sigma_lo"] + 1e-6).all()  # never tighter than the pass
+    assert (b["sigma_hi"] >= a["sigma_hi"] - 1e-6).all()
+    assert b["safety"].item() == pytest.approx(a["safety"].item(), rel=1e-3)
