@@ -10,6 +10,16 @@ from spvt_rl.models.generator import MLPGenerator
 from spvt_rl.trainers.inversion import invert_latents
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """These networks are small: one torch thread is as fast when the CPU is idle and avoids
+    OpenMP spin-waiting (10-40x slowdowns) when other processes share the 2 cores."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 def _generator(latent_dim: int = 4) -> MLPGenerator:
     torch.manual_seed(0)
     return init_orthogonal_(MLPGenerator(latent_dim, 2, (1, 8, 16), hidden=(64, 64))).eval()
