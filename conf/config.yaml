@@ -128,6 +128,9 @@ invert:
   chunk: 8192              # (image, start) pairs optimised at once
   threads: null            # torch CPU threads while this stage trains (null: torch's default)
   progress: true
+# ---- environment observations for RL anchors (the TorchRL SPVTEnv) -------------------------------
+env:
+  obs: camera              # camera (true h(s, omega)) | generator (g(z, s), fresh z per step)
 # ---- anchor controller (python -m spvt_rl.pretrain) -----------------------------------------------
 pretrain:
   method: auto             # auto: imitation when the task has an expert, else ppo
@@ -143,7 +146,7 @@ pretrain:
   threads: null            # torch CPU threads while this stage trains (null: torch's default)
   progress: true
   ppo:                     # drone (paper appendix table)
-    obs: camera            # camera | generator (g with fresh z per step)
+    obs: ${env.obs}        # camera | generator (g with fresh z per step)
     num_envs: 8
     lr: 3.0e-4
     warmup_frames: 3000    # linear learning-rate warm-up over the first frames
