@@ -96,6 +96,7 @@ verify:
 # ---- perception generator (python -m spvt_rl.fit_generator): the cGAN recipe of the paper --------
 gan:
   epochs: 100              # paper: 100
+  min_steps: 0             # at least this many updates (few-shot data: more epochs)
   batch_size: 128          # paper: 128
   lr: 7.0e-4               # paper: 7e-4 -> 5e-5, cosine
   lr_min: 5.0e-5

@@ -51,6 +51,7 @@ TRAIN_STATE_FILE = "train_state.pt"
 # gan.* keys that change what is trained (the others only change how it is shown)
 _GAN_KEY_FIELDS = (
     "epochs",
+    "min_steps",
     "batch_size",
     "lr",
     "lr_min",
@@ -343,7 +344,7 @@ def _build_generator(
             "latent_bound": float(task.latent_bound),
             "n_train": int(tr.numel()),
             "n_heldout": int(ho.numel()),
-            "epochs": settings.epochs,
+            "epochs": len(history),
             "train_seconds": round(train_seconds, 2),
             "dataset_key": data["key"],
             "finetuned_from": cfg.gan.get("finetune_from"),

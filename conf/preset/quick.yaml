@@ -15,6 +15,7 @@ adaptive:
   capacity: 400
 gan:                     # fit_generator: about 5 minutes for lane on 2 CPU cores
   epochs: ${oc.select:generator.quick_epochs,12}   # mlp: 12, cnn (drone): 2
+  min_steps: 300         # minicity's 400 images: 300 fine-tuning updates, not 24
 invert:
   restarts: 4
   steps: 200

@@ -41,6 +41,7 @@ class GANSettings:
     """Hyperparameters of one cGAN run (defaults: the paper's table)."""
 
     epochs: int = 100
+    min_steps: int = 0  # small data sets (few-shot fine-tuning): at least this many updates
     batch_size: int = 128
     lr: float = 7e-4
     lr_min: float = 5e-5
@@ -61,8 +62,8 @@ class GANSettings:
         settings = cls(**{k: values[k] for k in names if k in values})
         if settings.loss not in ("bce", "hinge"):
             raise ValueError(f"gan.loss must be 'bce' or 'hinge', got {settings.loss!r}")
-        if settings.epochs < 0 or settings.batch_size < 1:
-            raise ValueError("gan.epochs must be >= 0 and gan.batch_size >= 1")
+        if settings.epochs < 0 or settings.batch_size < 1 or settings.min_steps < 0:
+            raise ValueError("gan.epochs, gan.min_steps must be >= 0 and gan.batch_size >= 1")
         return settings
 
 
@@ -153,8 +154,13 @@ class CGANTrainer:
         self._sched: list[torch.optim.lr_scheduler.LRScheduler] | None = None
 
     # ---- schedule ----------------------------------------------------------------------------
+    def epochs_for(self, steps_per_epoch: int) -> int:
+        """`epochs`, raised so that the run makes at least `min_steps` updates."""
+        s = self.settings
+        return max(s.epochs, math.ceil(s.min_steps / max(1, steps_per_epoch)))
+
     def _make_schedulers(self, steps_per_epoch: int) -> None:
-        total = max(1, self.settings.epochs * steps_per_epoch)
+        total = max(1, self.epochs_for(steps_per_epoch) * steps_per_epoch)
         self._sched = [
             torch.optim.lr_scheduler.CosineAnnealingLR(
                 opt, T_max=total, eta_min=self.settings.lr_min
@@ -264,24 +270,26 @@ class CGANTrainer:
         checkpoint_path: str | Path | None = None,
         progress: bool = True,
     ) -> list[dict[str, float]]:
-        """Train for `settings.epochs` epochs (resuming from `checkpoint_path` when it exists)."""
+        """Train for `settings.epochs` epochs (at least `min_steps` updates), resuming from
+        `checkpoint_path` when it exists."""
         _check_pairs(images, conditions, "training")
         s = self.settings
         n = images.shape[0]
         steps_per_epoch = max(1, n // s.batch_size) if n >= s.batch_size else 1
         self._make_schedulers(steps_per_epoch)
+        epochs = self.epochs_for(steps_per_epoch)
         ckpt = Path(checkpoint_path) if checkpoint_path is not None else None
         if ckpt is not None and ckpt.is_file():
             self.load_state_dict(torch.load(ckpt, map_location="cpu", weights_only=True))
             print(f"[spvt-rl] generator: resuming GAN training at epoch {self.epoch} from {ckpt}")
         bar = tqdm(
-            total=s.epochs,
+            total=epochs,
             initial=self.epoch,
             desc="cGAN epochs",
             disable=not progress,
             dynamic_ncols=True,
         )
-        while self.epoch < s.epochs:
+        while self.epoch < epochs:
             self.generator.train()
             self.encoder.train()
             self.discriminator.train()

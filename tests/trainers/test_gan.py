@@ -125,3 +125,12 @@ def test_interrupted_training_resumes_to_the_same_weights(tmp_path, monkeypatch)
     other = _trainer(epochs=5)
     with pytest.raises(ValueError, match="other GAN settings"):
         other.fit(images, cond, checkpoint_path=ckpt, progress=False)
+
+
+def test_min_steps_raises_the_epochs_of_small_data_sets():
+    images, cond = _teacher_data(64)
+    trainer = _trainer(epochs=1)
+    trainer.settings.min_steps = 7  # 64 images / batch 64 = 1 step per epoch
+    trainer.settings.batch_size = 64
+    history = trainer.fit(images, cond, progress=False)
+    assert len(history) == 7 and trainer.step == 7
