@@ -83,3 +83,15 @@ def test_minicity_fine_tunes_the_lane_generator(home, tmp_path, capsys):
     assert metrics["finetuned_from"] == "lane"
     assert f"fine-tuning from lane ({lane})" in out
     assert lane != path
+
+
+def test_tasks_that_ship_models_are_not_trained(tmp_path, carla_reference_dir, capsys):
+    from spvt_rl.pretrain import ensure_anchor
+    from spvt_rl.pretrain import run as pretrain_run
+
+    cfg = compose(["task=carla_ref", f"task.reference_dir={carla_reference_dir}"])
+    fg.run(cfg, tmp_path)
+    assert pretrain_run(cfg, tmp_path) is None
+    assert capsys.readouterr().out.count("ships its own") == 2
+    assert isinstance(fg.ensure_generator(cfg), MLPGenerator)
+    assert ensure_anchor(cfg)(torch.zeros(2, 1, 8, 16)).shape == (2, 1)
