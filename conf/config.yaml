@@ -15,6 +15,7 @@ defaults:
 seed: 0
 device: cpu              # cpu | cuda | auto
 home: ${oc.env:SPVT_HOME,'~/.cache/spvt-rl'}   # stage cache root
+controllers: null        # evaluate: controllers to compare [anchor, name:path, path] (null: anchor)
 
 hydra:
   run:
@@ -83,7 +84,7 @@ verify:
   controllers: []          # [anchor, name=path, path]; empty: the task's anchor
   image_eps: 0.0           # Assumption 1's L-inf epsilon: a number, or auto (assumption1.json)
   dtype: float64           # verification arithmetic
-  chunk_size: 1000         # initial states per reach/falsify batch
+  chunk_size: 250          # initial states per reach/falsify batch (caps memory)
   seed: ${seed}
   progress: true
   threads: null            # torch.set_num_threads for this command (null: torch's default)
@@ -163,3 +164,12 @@ pretrain:
     init_scale: 0.3        # initial exploration std (learned, state-independent)
     max_grad_norm: 0.5
     critic_hidden: [256, 256]
+# ---- empirical performance (python -m spvt_rl.evaluate) ------------------------------------------
+evaluate:
+  episodes: 100            # random initial states, the same for every controller (paper: 100)
+  steps: 200               # steps per episode (paper: 200)
+  seed_offset: 7000        # evaluation states: own seeded stream (seed + offset)
+  obs: camera              # camera (true h(s, omega)) | generator (tasks without a camera)
+  examples: 4              # trajectories per controller in eval_trajectories.png
+  controllers: []          # used when the top-level `controllers` is null
+  progress: true

@@ -46,3 +46,6 @@ pretrain:                # anchor: seconds
     minibatch_size: 16
     epochs: 2
     total_frames: 64
+evaluate:                # evaluate: seconds
+  episodes: 4
+  steps: 20

@@ -1,0 +1,255 @@
+"""`python -m spvt_rl.evaluate task=X controllers=[anchor,spvt:path.pt]`: empirical performance.
+
+The paper's protocol: 100 random initial states, 200 steps each, on the task's *true* camera in
+the TorchRL env, undiscounted return (path following: r_t = 1 - min(1, |d_t| / beta)). Every
+controller starts from the same seeded initial states. Writes into the run directory:
+
+* `eval_returns.csv` - one column per controller, one row per episode;
+* `eval_summary.csv` / `eval_summary.md` - mean, std, median, min return and safety violations;
+* `eval_returns.png` - box plot of the returns per controller;
+* `eval_trajectories.png` - the safety score (e.g. d) over time for a few episodes.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from matplotlib.figure import Figure
+from omegaconf import DictConfig
+from torch import nn
+from tqdm.auto import tqdm
+
+from spvt_rl.config import hydra_command
+from spvt_rl.runtime import make_generator, resolve_device
+from spvt_rl.tasks import make_task
+from spvt_rl.tasks.base import Task
+from spvt_rl.tasks.rollout import Rollouts, rollout
+
+RETURNS_CSV = "eval_returns.csv"
+SUMMARY_CSV = "eval_summary.csv"
+SUMMARY_MD = "eval_summary.md"
+SUMMARY_JSON = "eval_summary.json"
+BOXPLOT_PNG = "eval_returns.png"
+TRAJECTORIES_PNG = "eval_trajectories.png"
+
+OBS_MODES = ("camera", "generator")
+
+
+def has_camera(task: Task) -> bool:
+    """Whether the task ships a true camera (carla_ref, for one, does not)."""
+    return type(task).make_camera is not Task.make_camera
+
+
+def evaluation_states(task: Task, episodes: int, seed: int) -> torch.Tensor:
+    """The seeded initial states every controller starts from."""
+    return task.sample_initial_states(episodes, make_generator(seed))
+
+
+def evaluate_controllers(
+    task: Task,
+    controllers: Mapping[str, nn.Module],
+    *,
+    episodes: int = 100,
+    steps: int = 200,
+    seed: int = 0,
+    obs: str = "camera",
+    generator: nn.Module | None = None,
+    device: str | torch.device = "cpu",
+    progress: bool = True,
+) -> dict[str, Rollouts]:
+    """Roll out every controller from the same initial states with the same env seed."""
+    if obs not in OBS_MODES:
+        raise ValueError(f"evaluate.obs must be one of {OBS_MODES}, got {obs!r}")
+    if obs == "camera" and not has_camera(task):
+        raise ValueError(
+            f"task {task.name!r} has no true camera to evaluate on; use evaluate.obs=generator "
+            "(closed loop on the generator's images) or a task with a built-in camera"
+        )
+    if not controllers:
+        raise ValueError("evaluate needs at least one controller")
+    states = evaluation_states(task, episodes, seed)
+    results: dict[str, Rollouts] = {}
+    for name, controller in tqdm(controllers.items(), desc="evaluate", disable=not progress):
+        results[name] = rollout(
+            task,
+            controller,
+            episodes=episodes,
+            steps=steps,
+            initial_states=states,
+            seed=seed,
+            obs=obs,
+            generator=generator,
+            device=device,
+        )
+    return results
+
+
+def summarise(results: Mapping[str, Rollouts]) -> dict[str, dict[str, float]]:
+    """Per controller: return statistics, violations and mean episode length."""
+    out: dict[str, dict[str, float]] = {}
+    for name, r in results.items():
+        ret = r.returns
+        out[name] = {
+            "episodes": int(ret.numel()),
+            "mean_return": float(ret.mean()),
+            "std_return": float(ret.std()) if ret.numel() > 1 else 0.0,
+            "median_return": float(ret.median()),
+            "min_return": float(ret.min()),
+            "max_return": float(ret.max()),
+            "violations": int(r.violated.sum()),
+            "mean_length": float(r.lengths.double().mean()),
+        }
+    return out
+
+
+def write_returns_csv(path: Path, results: Mapping[str, Rollouts]) -> None:
+    names = list(results)
+    columns = [results[n].returns.tolist() for n in names]
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["episode", *names])
+        for i, row in enumerate(zip(*columns)):
+            writer.writerow([i, *(f"{v:.4f}" for v in row)])
+
+
+def write_summary(out_dir: Path, summary: Mapping[str, Mapping[str, float]], meta: dict) -> None:
+    keys = list(next(iter(summary.values())))
+    with (out_dir / SUMMARY_CSV).open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["controller", *keys])
+        for name, row in summary.items():
+            writer.writerow([name, *(row[k] for k in keys)])
+    (out_dir / SUMMARY_JSON).write_text(json.dumps({"meta": meta, **summary}, indent=2) + "\n")
+    lines = [
+        f"# Empirical performance: {meta['task']}",
+        "",
+        f"{meta['episodes']} episodes of up to {meta['steps']} steps from the same seeded "
+        f"initial states (seed {meta['seed']}), observations from the "
+        f"{'true camera' if meta['obs'] == 'camera' else 'generator'}; undiscounted return. "
+        f"Took {meta['seconds']:.1f} s.",
+        "",
+        "| controller | mean return | std | median | min | safety violations | mean length |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, row in summary.items():
+        lines.append(
+            f"| {name} | {row['mean_return']:.2f} | {row['std_return']:.2f} | "
+            f"{row['median_return']:.2f} | {row['min_return']:.2f} | "
+            f"{row['violations']}/{row['episodes']} | {row['mean_length']:.1f} |"
+        )
+    lines += ["", f"![returns]({BOXPLOT_PNG})", "", f"![trajectories]({TRAJECTORIES_PNG})", ""]
+    (out_dir / SUMMARY_MD).write_text("\n".join(lines))
+
+
+def plot_returns(path: Path, results: Mapping[str, Rollouts], task: Task, steps: int) -> None:
+    names = list(results)
+    fig = Figure(figsize=(1.6 + 1.4 * len(names), 3.6))
+    ax = fig.subplots()
+    ax.boxplot([results[n].returns.numpy() for n in names], showmeans=True)
+    ax.set_xticks(range(1, len(names) + 1), names)
+    ax.set_ylabel("episode return")
+    ax.set_title(f"{task.name}: returns over {len(results[names[0]].returns)} episodes")
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def plot_trajectories(
+    path: Path, results: Mapping[str, Rollouts], task: Task, examples: int
+) -> None:
+    """The first safety score (d for path following) over time, a few episodes each."""
+    names = list(results)
+    beta = float(torch.as_tensor(task.safety_beta).reshape(-1)[0])
+    fig = Figure(figsize=(4.2 * len(names), 3.2))
+    axes = fig.subplots(1, len(names), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        states = results[name].states
+        for i in range(min(examples, states.shape[0])):
+            traj = states[i]
+            keep = ~torch.isnan(traj).any(dim=1)
+            score = task.safety_score(traj[keep])[:, 0]
+            ax.plot(torch.arange(int(keep.sum())).numpy(), score.numpy(), lw=1.2)
+        for sign in (-1, 1):
+            ax.axhline(sign * beta, color="red", ls="--", lw=0.8)
+        ax.set_title(name)
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(f"safety score ({task.state_names[0]})")
+    fig.suptitle(f"{task.name}: example trajectories (dashed: safety threshold)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def write_evaluation(
+    out_dir: Path, task: Task, results: Mapping[str, Rollouts], meta: dict, examples: int
+) -> dict[str, dict[str, float]]:
+    """All evaluation files for `results`; returns the summary table."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = summarise(results)
+    write_returns_csv(out_dir / RETURNS_CSV, results)
+    write_summary(out_dir, summary, meta)
+    plot_returns(out_dir / BOXPLOT_PNG, results, task, meta["steps"])
+    plot_trajectories(out_dir / TRAJECTORIES_PNG, results, task, examples)
+    return summary
+
+
+def controller_specs(cfg: DictConfig) -> Sequence[str]:
+    """`controllers=[...]` on the command line, else `evaluate.controllers` (default anchor)."""
+    specs = cfg.get("controllers")
+    if specs is None:
+        specs = cfg.evaluate.get("controllers")
+    return list(specs or [])
+
+
+def run(cfg: DictConfig, out_dir: Path) -> dict[str, dict[str, float]]:
+    from spvt_rl.verify.command import load_controllers, load_models, parse_controller_specs
+
+    task = make_task(cfg.task)
+    ev = cfg.evaluate
+    specs = controller_specs(cfg)
+    need_anchor = any(path is None for _, path in parse_controller_specs(specs))
+    need_generator = ev.obs == "generator"
+    generator, anchor = (None, None)
+    if need_anchor or need_generator:
+        generator, anchor = load_models(cfg, task, need_anchor=need_anchor)
+    controllers = load_controllers(cfg, task, specs, anchor)
+    t0 = time.perf_counter()
+    results = evaluate_controllers(
+        task,
+        controllers,
+        episodes=int(ev.episodes),
+        steps=int(ev.steps),
+        seed=int(cfg.seed) + int(ev.seed_offset),
+        obs=str(ev.obs),
+        generator=generator if need_generator else None,
+        device=resolve_device(cfg.device),
+        progress=bool(ev.progress),
+    )
+    meta: dict[str, Any] = {
+        "task": task.name,
+        "episodes": int(ev.episodes),
+        "steps": int(ev.steps),
+        "seed": int(cfg.seed) + int(ev.seed_offset),
+        "obs": str(ev.obs),
+        "seconds": time.perf_counter() - t0,
+    }
+    summary = write_evaluation(out_dir, task, results, meta, int(ev.examples))
+    for name, row in summary.items():
+        print(
+            f"[spvt-rl] evaluate {name}: mean return {row['mean_return']:.2f} "
+            f"(std {row['std_return']:.2f}), violations {row['violations']}/{row['episodes']}"
+        )
+    print(f"[spvt-rl] evaluation written to {out_dir}")
+    return summary
+
+
+main = hydra_command(run)
+
+if __name__ == "__main__":
+    main()
