@@ -52,6 +52,7 @@ train:
   resume: false            # true: continue this config's checkpoint; or a checkpoint path
   spv: true                # after training, SPV of anchor and trained controller (same states)
   spv_seed: 2024           # SPV initial states: own seeded stream, disjoint from training states
+  init: null               # start from this controller checkpoint instead of the anchor
   stop_after: null         # stop after this many epochs/updates (resume later)
   threads: null            # torch CPU threads (null: torch's default)
   progress: true
@@ -173,3 +174,6 @@ evaluate:
   examples: 4              # trajectories per controller in eval_trajectories.png
   controllers: []          # used when the top-level `controllers` is null
   progress: true
+# ---- the whole pipeline (python -m spvt_rl.pipeline) ------------------------------------------
+pipeline:
+  invert: true             # run the Assumption-1 stage (held-out latent inversion)

@@ -115,6 +115,19 @@ def controller_arch(task: Task, anchor: nn.Module, cfg: DictConfig) -> dict[str,
     return _fallback_arch(cfg, task)
 
 
+def load_initial_controller(controller: nn.Module, path: Path) -> None:
+    """Start training from a controller checkpoint (e.g. an earlier run's controller.pt)."""
+    payload = load_checkpoint(path)
+    state = payload.get("state_dict", payload)
+    try:
+        controller.load_state_dict(state, strict=True)
+    except RuntimeError as err:
+        raise ValueError(
+            f"train.init={path} does not match the anchor's architecture: {err}"
+        ) from err
+    print(f"[spvt-rl] train: starting from {path} instead of the anchor")
+
+
 def _identity(module: nn.Module, task: Task) -> str:
     folder = getattr(module, "artifact_dir", None)
     if folder is not None:
@@ -258,6 +271,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     ckpt = checkpoint_path(cfg, task, generator, anchor)
     logger = make_logger(cfg.logger, out_dir, "spvt")
     trainer = build_trainer(cfg, task, generator, anchor, draw, ckpt, logger, image_eps)
+    if cfg.train.get("init"):
+        load_initial_controller(trainer.controller, Path(str(cfg.train.init)))
     resume = resolve_resume(cfg, ckpt)
     if resume is not None:
         if trainer.resume_from(resume):

@@ -10,8 +10,6 @@ from spvt_rl.config import compose
 from spvt_rl.models.checkpoint import load_checkpoint
 from spvt_rl.train import run
 
-pytestmark = pytest.mark.reference
-
 
 def _cfg(ref, *extra):
     return compose(
@@ -23,6 +21,7 @@ def _cfg(ref, *extra):
     )  # fmt: skip
 
 
+@pytest.mark.reference
 def test_interrupted_then_resumed_run_matches_uninterrupted(
     carla_reference_dir, tmp_path, monkeypatch
 ):
@@ -39,3 +38,20 @@ def test_interrupted_then_resumed_run_matches_uninterrupted(
     b = load_checkpoint(tmp_path / "resumed" / "controller.pt")["state_dict"]
     assert a.keys() == b.keys()
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_init_from_a_controller_checkpoint_and_mismatch_error(tmp_path):
+    from spvt_rl.models.checkpoint import save_checkpoint
+    from spvt_rl.models.controller import MLPController
+    from spvt_rl.train import load_initial_controller
+
+    arch = {"kind": "mlp_controller", "image_shape": [1, 4, 4], "action_dim": 1, "hidden": [8]}
+    src = MLPController((1, 4, 4), 1, hidden=(8,))
+    save_checkpoint(tmp_path / "c.pt", src, arch)
+    dst = MLPController((1, 4, 4), 1, hidden=(8,))
+    load_initial_controller(dst, tmp_path / "c.pt")
+    assert all(
+        torch.equal(a, b) for a, b in zip(src.state_dict().values(), dst.state_dict().values())
+    )
+    with pytest.raises(ValueError, match="does not match"):
+        load_initial_controller(MLPController((1, 4, 4), 1, hidden=(9,)), tmp_path / "c.pt")
