@@ -295,7 +295,14 @@ class CGANTrainer:
             self.discriminator.train()
             order = torch.randperm(n, generator=self.rng).to(images.device)
             sums: dict[str, float] = {}
-            for b in range(steps_per_epoch):
+            batches = tqdm(
+                range(steps_per_epoch),
+                desc=f"epoch {self.epoch + 1} batches",
+                leave=False,
+                disable=not progress,
+                dynamic_ncols=True,
+            )
+            for b in batches:
                 idx = order[b * s.batch_size : (b + 1) * s.batch_size]
                 stats = self.train_step(images[idx], conditions[idx])
                 for k, v in stats.items():
