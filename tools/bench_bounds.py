@@ -8,8 +8,9 @@ Cases:
          an MLP controller (512, 512, 512, 100) -> 4, batch 32.
 
 Each (case, method) runs in its own subprocess so its peak resident memory is its own; the
-table shows the time of the best of `--repeat` runs and the peak RSS above the process's
-baseline after loading the models. Usage (from the repository root):
+table shows the wall time of the best of `--repeat` runs, the CPU time of the process (all
+threads; on a machine shared with other jobs the wall time is inflated), and the peak RSS
+above the process's baseline after loading the models. Usage (from the repository root):
 
     python tools/bench_bounds.py                       # both cases, all four methods
     python tools/bench_bounds.py --cases carla --methods crown --repeat 3
@@ -30,6 +31,13 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
 
 METHODS = ("ibp", "crown", "crown-ibp", "alpha-crown")
+# Drone case: CROWN intermediate bounds for its conv layers (6k-25k neurons, each a backward
+# pass through the whole generator) would take hours, so CROWN keeps IBP bounds for layers
+# with more than 128 unstable neurons and alpha-CROWN optimises over IBP intermediates.
+DRONE_METHOD_OPTIONS = {
+    "crown": {"crown_max_neurons": 128},
+    "alpha-crown": {"intermediate": "ibp"},
+}
 
 
 def _rss_mb() -> float:
@@ -101,17 +109,19 @@ def worker(args: argparse.Namespace) -> None:
         module, lo, hi = _drone_case(args.batch)
     options = json.loads(args.options)
     base = _rss_mb()
-    times = []
+    times, cpu = [], []
     with torch.no_grad():
         for _ in range(args.repeat):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             lb, ub = compute_bounds(module, lo, hi, args.method, **options)
             times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
     batch = lo[0].shape[0]
     print(
         json.dumps(
             {
                 "ms_per_sample": min(times) / batch * 1e3,
+                "cpu_ms_per_sample": min(cpu) / batch * 1e3,
                 "seconds": min(times),
                 "peak_mb": _peak_rss_mb() - base,
                 "mean_width": float((ub - lb).mean()),
@@ -135,8 +145,9 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=2, help="runs per entry (best is shown)")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
     parser.add_argument("--options", default="{}", help="JSON keyword options for compute_bounds")
-    parser.add_argument("--drone-options", default='{"max_batch": 8}',
-                        help="JSON options added for the drone case")  # fmt: skip
+    parser.add_argument("--drone-options", default="{}",
+                        help="JSON options added for the drone case (after the built-in "
+                             "per-method ones, see DRONE_METHOD_OPTIONS)")  # fmt: skip
     parser.add_argument("--timeout", type=float, default=1800, help="seconds per entry")
     parser.add_argument("--worker", nargs=2, metavar=("CASE", "METHOD"), help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -156,10 +167,11 @@ def main() -> None:
             print(f"skipping carla: reference models not found in {args.reference_dir}")
             continue
         batch = args.carla_batch if case == "carla" else args.drone_batch
-        options = json.loads(args.options)
-        if case == "drone":
-            options.update(json.loads(args.drone_options))
         for method in args.methods:
+            options = json.loads(args.options)
+            if case == "drone":
+                options.update(DRONE_METHOD_OPTIONS.get(method, {}))
+                options.update(json.loads(args.drone_options))
             cmd = [sys.executable, __file__, "--worker", case, method,
                    "--reference-dir", args.reference_dir, "--carla-batch", str(args.carla_batch),
                    "--drone-batch", str(args.drone_batch), "--repeat", str(args.repeat),
@@ -168,22 +180,29 @@ def main() -> None:
             try:
                 done = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
             except subprocess.TimeoutExpired:
-                rows.append((case, method, batch, None, f"timeout > {args.timeout:.0f} s"))
+                rows.append((case, method, batch, options, None, f"timeout > {args.timeout:.0f} s"))
                 continue
             if done.returncode != 0:
-                rows.append((case, method, batch, None, done.stderr.strip().splitlines()[-1]))
+                err = done.stderr.strip().splitlines()[-1]
+                rows.append((case, method, batch, options, None, err))
                 continue
-            rows.append((case, method, batch, json.loads(done.stdout.strip().splitlines()[-1]), ""))
+            res = json.loads(done.stdout.strip().splitlines()[-1])
+            rows.append((case, method, batch, options, res, ""))
     print(f"\nload average {os.getloadavg()[0]:.2f} at end\n")
-    print("| case | method | batch | ms/sample | total s | peak MB | mean width |")
-    print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
-    for case, method, batch, res, note in rows:
+    print(
+        "| case | method | options | batch | ms/sample | CPU ms/sample | total s | peak MB "
+        "| mean width |"
+    )
+    print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for case, method, batch, options, res, note in rows:
+        opts = json.dumps(options) if options else ""
         if res is None:
-            print(f"| {case} | {method} | {batch} | - | - | - | {note} |")
+            print(f"| {case} | {method} | {opts} | {batch} | - | - | - | - | {note} |")
         else:
             print(
-                f"| {case} | {method} | {batch} | {res['ms_per_sample']:.3f} | {res['seconds']:.2f} "
-                f"| {res['peak_mb']:.0f} | {res['mean_width']:.4f} |"
+                f"| {case} | {method} | {opts} | {batch} | {res['ms_per_sample']:.3f} "
+                f"| {res['cpu_ms_per_sample']:.3f} | {res['seconds']:.2f} | {res['peak_mb']:.0f} "
+                f"| {res['mean_width']:.4f} |"
             )
 
 

@@ -145,7 +145,7 @@ class ChainPath:
     Relaxing the top layer's variables keeps a contiguous prefix of rows, updated in place.
     """
 
-    def __init__(self, prop, chain: Chain, group_size: int = 32) -> None:
+    def __init__(self, prop, chain: Chain, group_size: int = 16) -> None:
         self.prop = prop
         self.chain = chain
         self.ops = prop.ops
@@ -267,10 +267,11 @@ class ChainPath:
         batch, r = self.batch, idx.shape[1]
         n_rows = valid.sum(1) if valid is not None else torch.full((batch,), r, device=idx.device)
         out = torch.zeros(batch, 2 * r, dtype=PT.dtype, device=PT.device)
-        for gi, G in enumerate(self.group_list(k - 1)):
+        for gi, G in enumerate(self.group_list(k - 1, 2 * r)):
             rg = int(n_rows[G].max())
             cols = idx[G, :rg] if idx.shape[0] > 1 else idx[:, :rg]
-            block = _take(PT, G).index_select(1, self.keep[gi][k])
+            keep = self.keep[gi][k]
+            block = PT[0][keep].unsqueeze(0) if PT.shape[0] == 1 else PT[G[:, None], keep]
             C = _gather_cols(block, torch.cat([cols, cols], 1))
             C = C.expand(G.numel(), -1, -1).contiguous() if C.shape[0] == 1 else C
             C[..., rg:].neg_()
@@ -292,7 +293,7 @@ class ChainPath:
         batch, n = sigma.shape
         out = torch.zeros(batch, 2 * n, dtype=PT.dtype, device=PT.device)
         idx, vmask = self.index[k]
-        for gi, G in enumerate(self.group_list(k)):
+        for gi, G in enumerate(self.group_list(k, 2 * n)):
             # a_k = sigma * h_k for stable neurons and its own variable for unstable ones
             P_g = _take(PT, G).index_select(1, self.keep[gi][k]) * sigma[G][:, None, :]
             g, w, mk = G.numel(), P_g.shape[1], self.m[gi][k]
@@ -306,12 +307,13 @@ class ChainPath:
             out[G] = self._substitute(E, k, gi)
         return out
 
-    def group_list(self, top: int) -> list[Tensor]:
+    def group_list(self, top: int, rows: int) -> list[Tensor]:
         """Sample groups for a substitution down from layer `top`: samples sorted by their
         number of unstable neurons in layers 0..top, so each group trims the padding of every
-        layer to its own largest count. Regrouped when the layers seen have doubled."""
+        layer to its own largest count. Regrouped when the layers seen have doubled and there
+        are enough rows (`rows` per sample) to repay copying the trimmed blocks."""
         depth = top + 1
-        if self.groups is None or depth >= 2 * self.group_depth:
+        if self.groups is None or (depth >= 2 * self.group_depth and rows >= 16):
             self.group_depth = max(depth, 1)
             key = sum(self.counts[j] for j in range(depth)) if depth > 0 else None
             if key is None:

@@ -27,6 +27,9 @@ from spvt_rl.bounds.ops.activation import ActivationOp, Relaxation, ReLUOp
 from spvt_rl.bounds.ops.base import AffineOp, ConstantOp, InputOp, Interval, concretize, flat_sum
 from spvt_rl.bounds.ops.linear import DenseOp
 
+#: Fewest rows (per sample) for which the dense-chain pass is used instead of the generic one.
+CHAIN_MIN_ROWS = 8
+
 
 @dataclass
 class Settings:
@@ -148,7 +151,14 @@ class Propagator:
     def rows_bounds(self, start: int, idx: Tensor, alphas=None, valid=None) -> Interval:
         """Lower/upper CROWN bounds of neurons `idx` [Bx, R] (flat indices) of node `start`;
         `valid` [B, R] optionally marks the rows that matter (the rest may be left at 0)."""
-        use_chain = alphas is None and self.chain is not None and start in self.chain.layer_of
+        # The chain pass pays off with many rows per sample; a handful of rows (a narrow
+        # layer, the output) is cheaper through the generic pass, which batches all samples.
+        use_chain = (
+            alphas is None
+            and self.chain is not None
+            and start in self.chain.layer_of
+            and 2 * idx.shape[1] > CHAIN_MIN_ROWS
+        )
         if use_chain:  # works in small sample groups: memory is no concern
             chunk = idx.shape[1] if self.settings.max_spec is None else int(self.settings.max_spec)
         else:
@@ -252,7 +262,13 @@ class Propagator:
     def final_bounds(self, out: int, n: int) -> Interval:
         if self.settings.final == "alpha":
             return self.alpha_bounds(out, n)
-        if self.chain is not None:
+        if (
+            self.chain is not None
+            and self.settings.intermediate == "crown"
+            and 2 * n > CHAIN_MIN_ROWS
+        ):
+            # (the chain pass pays off with many rows; for the output alone after IBP
+            # intermediates, the generic pass is cheaper)
             val = self.chain.output_rows()
             return val[:, :n], -val[:, n:]
         return self.all_bounds(out, n)
