@@ -94,6 +94,7 @@ verify:
     samples: 8             # random latent sequences per state (half of them box corners)
     pgd_steps: 8           # signed-gradient refinements of the worst sequence
     step_size: 0.25        # per step, as a fraction of the latent bound
+    pgd_fraction: 0.25     # refine only this share of states: those closest to failing
     search_dtype: float32  # witnesses are replayed in verify.dtype before they count
 # ---- perception generator (python -m spvt_rl.fit_generator): the cGAN recipe of the paper --------
 gan:

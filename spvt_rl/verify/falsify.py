@@ -18,6 +18,7 @@ step <= k means a bound somewhere is not a bound.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -109,12 +110,14 @@ def falsify(
     samples: int = 16,
     pgd_steps: int = 10,
     step_size: float = 0.25,
+    pgd_fraction: float = 1.0,
     seed: int = 0,
     search_dtype: torch.dtype | None = None,
 ) -> FalsifyResult:
     """Search for unsafe trajectories from each state of s0 [B, n] within K steps.
 
-    `step_size` is a fraction of the latent bound per signed-gradient step. The search runs in
+    `step_size` is a fraction of the latent bound per signed-gradient step; the refinement runs on
+    the `pgd_fraction` of states whose sampled margins are smallest. The search runs in
     `search_dtype` (default: s0's); witnesses are replayed in s0's dtype with the models as given.
     """
     if s0.ndim != 2 or s0.shape[1] != task.state_dim:
@@ -130,38 +133,43 @@ def falsify(
 
     best_z = torch.zeros(K, batch, task.latent_dim, dtype=search_dtype, device=device)
     best_margin = torch.full((batch,), float("inf"), dtype=search_dtype, device=device)
-    hits: list[tuple[Tensor, Tensor]] = []  # (latents, samples unsafe in the search dtype)
+    hits: list[tuple[Tensor, Tensor]] = []  # (state rows, their latents): unsafe in the search
+    every = torch.arange(batch, device=device)
     with torch.no_grad():
         for z in _candidate_latents(
             task, K, batch, max(int(samples), 1), gen, search_dtype, device
         ):
             first, margins = rollout(g_search, c_search, task, s_search, z)
-            _remember(hits, z, first)
+            _remember(hits, every, z, first)
             margin = search_objective(margins)
             better = margin < best_margin
             best_margin = torch.where(better, margin, best_margin)
             best_z[:, better] = z[:, better]
 
-    z = best_z
-    alpha = float(step_size) * bound
-    for _ in range(int(pgd_steps)):
-        z = z.detach().requires_grad_(True)
-        with torch.enable_grad():
-            first, margins = rollout(g_search, c_search, task, s_search, z)
-            (grad,) = torch.autograd.grad(search_objective(margins).sum(), z)
-        _remember(hits, z.detach(), first)
+    # Gradient refinement of the worst sequences: the `pgd_fraction` of states closest to failing.
+    n_pgd = min(batch, math.ceil(float(pgd_fraction) * batch)) if pgd_steps > 0 else 0
+    rows = torch.argsort(best_margin)[:n_pgd]
+    if n_pgd:
+        z, s_rows = best_z[:, rows], s_search[rows]
+        alpha = float(step_size) * bound
+        for _ in range(int(pgd_steps)):
+            z = z.detach().requires_grad_(True)
+            with torch.enable_grad():
+                first, margins = rollout(g_search, c_search, task, s_rows, z)
+                (grad,) = torch.autograd.grad(search_objective(margins).sum(), z)
+            _remember(hits, rows, z, first)
+            with torch.no_grad():
+                z = torch.clamp(z - alpha * torch.sign(grad), -bound, bound)
         with torch.no_grad():
-            z = torch.clamp(z - alpha * torch.sign(grad), -bound, bound)
-    with torch.no_grad():
-        first, _ = rollout(g_search, c_search, task, s_search, z)
-    _remember(hits, z.detach(), first)
+            first, _ = rollout(g_search, c_search, task, s_rows, z)
+        _remember(hits, rows, z, first)
     return _replay(generator, controller, task, s0, hits, check_dtype, K)
 
 
-def _remember(hits: list[tuple[Tensor, Tensor]], z: Tensor, first: Tensor) -> None:
+def _remember(hits: list[tuple[Tensor, Tensor]], rows: Tensor, z: Tensor, first: Tensor) -> None:
     found = first >= 0
     if bool(found.any()):
-        hits.append((z.detach().clone(), found))
+        hits.append((rows[found], z.detach()[:, found].clone()))
 
 
 def _replay(generator, controller, task, s0, hits, dtype, K) -> FalsifyResult:
@@ -170,9 +178,8 @@ def _replay(generator, controller, task, s0, hits, dtype, K) -> FalsifyResult:
     first = torch.full((batch,), NOT_FALSIFIED, dtype=torch.long, device=s0.device)
     witness = torch.full((K, batch, task.latent_dim), float("nan"), dtype=dtype, device=s0.device)
     with torch.no_grad():
-        for z, found in hits:
-            idx = found.nonzero(as_tuple=True)[0]
-            zi = z[:, idx].to(dtype)
+        for idx, z in hits:
+            zi = z.to(dtype)
             f, _ = rollout(generator, controller, task, s0[idx], zi)
             cur = first[idx]
             improves = (f >= 0) & ((cur < 0) | (f < cur))

@@ -39,6 +39,10 @@ def test_gradient_search_finds_what_random_sampling_misses(toy_task, steered_mod
     first, margins = rollout(gen, ctrl, toy_task, s0, w)
     assert torch.equal(first, searched.first_unsafe)
     assert (margins.min(dim=0).values < 0).all()
+    # refining only the half closest to failing still finds the edge state, skips the centre
+    mixed = torch.tensor([[0.0, 0.0], [0.55, 0.0]], dtype=F64)
+    half = falsify(gen, ctrl, toy_task, mixed, K=10, samples=1, pgd_steps=6, pgd_fraction=0.5)
+    assert half.first_unsafe[0] < 0 < half.first_unsafe[1]
 
 
 def test_search_dtype_witnesses_are_replayed_in_the_checking_dtype(toy_task, steered_models):
