@@ -1,7 +1,8 @@
 """Benchmark: `python -m spvt_rl.verify` on the authors' CARLA models, one run per bound method.
 
-Prints the wall time of each run (the issue's target: N=2000, K=50, CROWN within 3 minutes on a
-2-core CPU) and the verified fraction, Hoeffding lower bound and falsified fraction at
+Prints the wall and CPU time of each run (the issue's target: N=2000, K=50, CROWN within 3 minutes
+on a 2-core CPU; on a shared machine the CPU time of a `verify.threads=1` run is the steadier
+figure) and the verified fraction, Hoeffding lower bound and falsified fraction at
 K = 5, 10, 15, 20, 50. Each run also leaves its four result files in --out/<method>/.
 
     python tools/bench_verify.py --reference-dir ../shared/reference/spvt_carla
@@ -54,19 +55,20 @@ def main() -> None:
             *args.overrides,
         ]
         cfg = compose(overrides)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         results = run(cfg, out_root / method)
         seconds = time.perf_counter() - t0
+        cpu = time.process_time() - c0
         res = results["anchor"]
         frac = stats.verified_fraction(res.verified_steps, args.k)
         hoeff = stats.hoeffding_lb(frac, args.n, args.delta)
         fu = res.first_unsafe
-        rows.append((method, seconds, res.seconds, frac, hoeff, fu))
+        rows.append((method, seconds, cpu, res.seconds, frac, hoeff, fu))
     print()
     print(f"carla_ref anchor, N={args.n}, K={args.k}, delta={args.delta}")
-    for method, seconds, parts, frac, hoeff, fu in rows:
+    for method, seconds, cpu, parts, frac, hoeff, fu in rows:
         detail = ", ".join(f"{k} {v:.1f}s" for k, v in parts.items())
-        print(f"\n{method}: total {seconds:.1f} s ({detail})")
+        print(f"\n{method}: total {seconds:.1f} s wall, {cpu:.1f} s CPU ({detail})")
         print("   K  verified  hoeffding_lb  falsified")
         for k in KS:
             if k > args.k:

@@ -288,20 +288,21 @@ def run_spv(
     errors: list[str] = []
     for name, controller in controllers.items():
         ctrl = _prepare(controller, dtype, device)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         steps = verify_controller(
             gen, ctrl, task, states, K, method, image_eps=image_eps, chunk_size=chunk_size,
             bound_options=bound_options, progress=progress, desc=f"reach {name}",
         )  # fmt: skip
-        seconds = {"reach": time.perf_counter() - t0}
+        seconds = {"reach": time.perf_counter() - t0, "reach CPU": time.process_time() - c0}
         first_unsafe = None
         if do_falsify:
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             first_unsafe = falsify_controller(
                 gen, ctrl, task, states, K, chunk_size=chunk_size, seed=seed, progress=progress,
                 desc=f"falsify {name}", search_dtype=search_dtype, **fopts,
             )  # fmt: skip
             seconds["falsify"] = time.perf_counter() - t1
+            seconds["falsify CPU"] = time.process_time() - c1
             try:
                 check_disjoint(torch.from_numpy(steps), torch.from_numpy(first_unsafe), name)
             except SoundnessError as err:
@@ -346,7 +347,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
 
 def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
     vcfg = cfg.verify
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
     task = make_task(cfg.task)
     specs = list(vcfg.get("controllers") or [])
     need_anchor = not specs or ANCHOR in [str(s).strip() for s in specs]
@@ -395,7 +396,10 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
     total = time.perf_counter() - t_start
     summary = Path(out_dir) / "summary.md"
     with summary.open("a") as fh:
-        fh.write(f"\nTotal wall time of the command: {total:.1f} s\n")
+        fh.write(
+            f"\nTotal wall time of the command: {total:.1f} s "
+            f"(process CPU time {time.process_time() - c_start:.1f} s; the machine may be shared)\n"
+        )
     print(f"[spvt-rl] verify: wrote {out_dir} in {total:.1f} s")
     for name, r in results.items():
         frac = {k: float(np.mean(r.verified_steps >= k)) for k in (5, 10, 20, K) if k <= K}

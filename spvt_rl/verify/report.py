@@ -114,7 +114,7 @@ def write_summary(
     ks = [k for k in TABLE_KS if k <= k_max] or [k_max]
     lines = ["# Semi-probabilistic verification", "", "## Settings", ""]
     lines += [f"- {key}: {value}" for key, value in settings.items()]
-    lines += ["", "## Timings (seconds)", ""]
+    lines += ["", "## Timings (seconds: wall clock, and CPU time of this process)", ""]
     for name, r in results.items():
         parts = ", ".join(f"{k} {v:.1f}" for k, v in r.seconds.items())
         lines.append(f"- {name}: {parts}")
