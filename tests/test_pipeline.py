@@ -1,0 +1,46 @@
+"""The whole pipeline at preset=smoke: every stage runs and the report shows every section."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from spvt_rl.config import compose
+from spvt_rl.pipeline import REPORT_FILE, STAGES, run
+
+
+@pytest.mark.slow
+def test_smoke_pipeline_end_to_end(tmp_path, spvt_home):
+    out = tmp_path / "run"
+    result = run(compose(["task=lane", "preset=smoke"]), out)
+    assert set(result["seconds"]) == set(STAGES)
+    report = (out / REPORT_FILE).read_text()
+    for section in (
+        "## Dataset",
+        "## Generator: real vs generated",
+        "## Assumption 1",
+        "## Anchor and SPVT controllers",
+        "## Empirical performance (true camera)",
+        "## Semi-probabilistic verification",
+        "## Run time per stage",
+    ):
+        assert section in report, section
+    # every image the report links exists
+    for line in report.splitlines():
+        if line.startswith("!["):
+            rel = line.split("(", 1)[1].rstrip(")")
+            assert (out / rel).is_file(), rel
+    # verification compared both controllers on the same saved states
+    with (out / "verify" / "spv_steps.csv").open() as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0] == ["anchor", "spvt"]
+    assert len(rows) - 1 == 50
+    with (out / "evaluate" / "eval_returns.csv").open() as fh:
+        assert next(csv.reader(fh)) == ["episode", "anchor", "spvt"]
+    # a second run reuses every cached stage (no retraining) and gives the same SPV counts
+    out2 = tmp_path / "run2"
+    run(compose(["task=lane", "preset=smoke"]), out2)
+    assert (out2 / "verify" / "spv_steps.csv").read_text() == (
+        out / "verify" / "spv_steps.csv"
+    ).read_text()
