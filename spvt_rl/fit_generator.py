@@ -220,7 +220,7 @@ def generator_stage(cfg: DictConfig, latent_dim: int | None = None) -> Stage:
         "generator",
         ds.dataset_key(cfg),
         to_container(cfg.task),
-        {k: v for k, v in to_container(cfg.generator).items() if k != "quick_epochs"},
+        {k: v for k, v in to_container(cfg.generator).items() if k != "quick"},  # preset sizes
         gan,
         resolve_latent_dim(cfg, task, latent_dim),
         int(cfg.seed),

@@ -7,4 +7,7 @@ base_channels: 24
 n_res_blocks: 2
 n_upsample: 3
 init: xavier_uniform
-quick_epochs: 2            # cGAN epochs at preset=quick (64x64 CNN: CPU-heavy, minutes per epoch)
+quick:                     # preset=quick sizes for this generator (64x64 CNN: CPU-heavy)
+  epochs: 2                # cGAN epochs (minutes each on 2 cores)
+  invert_images: 64        # held-out images inverted
+  invert_steps: 100

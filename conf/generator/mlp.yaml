@@ -3,4 +3,7 @@ kind: mlp
 latent_dim: null           # null: the task's latent dimension (10)
 hidden: [256, 256, 256, 256]
 init: orthogonal           # paper: orthogonal initialisation
-quick_epochs: 12           # cGAN epochs at preset=quick (about 3 min for lane on 2 idle cores)
+quick:                     # preset=quick sizes for this generator
+  epochs: 12               # cGAN epochs (about 3 min for lane on 2 idle cores)
+  invert_images: 500
+  invert_steps: 200

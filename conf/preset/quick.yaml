@@ -14,12 +14,12 @@ adaptive:
   s0_size: 2000
   capacity: 400
 gan:                     # fit_generator: about 5 minutes for lane on 2 CPU cores
-  epochs: ${oc.select:generator.quick_epochs,12}   # mlp: 12, cnn (drone): 2
+  epochs: ${oc.select:generator.quick.epochs,12}   # mlp: 12, cnn (drone): 2
   min_steps: 300         # minicity's 400 images: 300 fine-tuning updates, not 24
 invert:
   restarts: 4
-  steps: 200
-  max_images: 500
+  steps: ${oc.select:generator.quick.invert_steps,200}
+  max_images: ${oc.select:generator.quick.invert_images,500}
 pretrain:                # anchor: about a minute for lane (imitation), minutes for the drone (PPO)
   n: ${data.n}           # reuse the generator's dataset (no second rendering)
   epochs: 40
