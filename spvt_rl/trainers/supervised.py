@@ -153,6 +153,7 @@ class SupervisedSPVT:
         self.controller = copy.deepcopy(anchor).eval()
         for p in self.controller.parameters():
             p.requires_grad_(True)
+        self.device = next(self.controller.parameters()).device
         self.data_rng = torch.Generator().manual_seed(int(seed))
         self.latent_rng = torch.Generator().manual_seed(int(seed) + 1)
         self.imitation = ImitationLoss(
@@ -185,7 +186,7 @@ class SupervisedSPVT:
     ) -> float:
         """p-rule target: perf_target x the anchor's own L_perf (at least perf_floor)."""
         g = torch.Generator().manual_seed(12345)
-        states = draw(min(1024, max(64, adaptive.s0_size)), g)
+        states = draw(min(1024, max(64, adaptive.s0_size)), g).to(self.device)
         probe = ImitationLoss(
             self.imitation.generator, anchor, self.task, target=self.settings.perf_target,
             anchor=anchor, generator_rng=torch.Generator().manual_seed(1),
@@ -265,7 +266,8 @@ class SupervisedSPVT:
         )  # fmt: skip
         for _ in bar:
             batch = self.data.sample(s.batch_size)
-            td = TensorDict({"state": batch.get("state")}, batch_size=batch.batch_size)
+            states = batch.get("state").to(self.device)
+            td = TensorDict({"state": states}, batch_size=batch.batch_size, device=self.device)
             losses = self.safety(td).update(self.imitation(td))
             total = sum(v for key, v in losses.items() if key.startswith("loss_"))
             if not torch.isfinite(total):
