@@ -2,7 +2,8 @@
 # Keys are keyword arguments of spvt_rl.bounds.compute_bounds (read as cfg.bounds).
 method: crown
 intersect: true          # intersect with IBP and the last activation's range (false: raw CROWN)
-max_batch: null          # samples per pass (null: the whole batch at once)
+intersect_intermediate: true  # also intersect CROWN pre-activation bounds with IBP (tighter)
+max_batch: null          # samples per pass (null: automatic; 256 for MLP chains)
 max_spec: null           # neurons per backward pass (null: chosen from memory_budget_mb)
 memory_budget_mb: 256    # target size of one coefficient tensor
 crown_max_neurons: null  # layers needing CROWN bounds for more neurons keep IBP (null: no cap)

@@ -83,6 +83,7 @@ def compute_bounds(
     method: str = "crown",
     *,
     intersect: bool = True,
+    intersect_intermediate: bool = False,
     max_batch: int | None = None,
     max_spec: int | None = None,
     memory_budget_mb: float = 256.0,
@@ -106,9 +107,13 @@ def compute_bounds(
         method: `ibp`, `crown` (CROWN intermediates and output), `crown-ibp` (IBP
             intermediates, CROWN output) or `alpha-crown` (CROWN intermediates, output bounds
             optimised over the relaxation parameters, starting from CROWN).
-        intersect: intersect every CROWN bound (intermediate and final) with its IBP bound and
-            the final one with the last activation's natural range (tanh: [-1, 1]). `False`
-            gives the raw CROWN result, as other CROWN implementations report it.
+        intersect: intersect the returned bound with the IBP bound and with the natural range
+            of the last activation (tanh: [-1, 1]). `False` gives the raw CROWN result, as
+            other CROWN implementations (auto_LiRPA's "CROWN") report it.
+        intersect_intermediate: also intersect every CROWN intermediate (pre-activation) bound
+            with the IBP image of the bounds before it, and use those tighter IBP images at
+            the end. Sound and often much tighter (tighter relaxations downstream); off by
+            default so the result is the standard CROWN bound; the bound configs switch it on.
         max_batch: process at most this many samples at a time (caps memory). Default: all
             at once, or 256 for dense chains (MLPs), whose fast pass stores per-sample matrices.
         max_spec: at most this many neurons per backward pass (default: from the budget).
@@ -150,6 +155,7 @@ def compute_bounds(
         intermediate=intermediate_kind,
         final=final,
         intersect=bool(intersect),
+        intersect_intermediate=bool(intersect_intermediate),
         sparse=bool(sparse),
         max_spec=max_spec,
         crown_max_neurons=crown_max_neurons,

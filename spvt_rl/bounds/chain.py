@@ -145,7 +145,7 @@ class ChainPath:
     Relaxing the top layer's variables keeps a contiguous prefix of rows, updated in place.
     """
 
-    def __init__(self, prop, chain: Chain, group_size: int = 16) -> None:
+    def __init__(self, prop, chain: Chain, group_size: int | None = None) -> None:
         self.prop = prop
         self.chain = chain
         self.ops = prop.ops
@@ -161,7 +161,9 @@ class ChainPath:
         self.counts: dict[int, Tensor] = {}  # unstable neurons per sample
         self.groups: list[Tensor] | None = None  # sample groups of the substitution
         self.group_depth = 0  # number of layers whose counts ordered the groups
-        self.group_size = group_size
+        # small groups trim padding best; on a GPU, fewer and larger kernels are faster
+        on_gpu = self.x_lo.device.type != "cpu"
+        self.group_size = group_size or (256 if on_gpu else 16)
 
     # --- building ----------------------------------------------------------------------------
     def layer(self, k: int) -> Tensor:
@@ -276,7 +278,8 @@ class ChainPath:
             C = C.expand(G.numel(), -1, -1).contiguous() if C.shape[0] == 1 else C
             C[..., rg:].neg_()
             val = self._substitute(C, k - 1, gi)
-            out[G[:, None], torch.cat([torch.arange(rg), r + torch.arange(rg)]).to(G)] = val
+            span = torch.arange(rg, device=G.device)
+            out[G[:, None], torch.cat([span, r + span])] = val
         return out
 
     def output_rows(self) -> Tensor:

@@ -38,6 +38,7 @@ class Settings:
     intermediate: str  # "ibp" | "crown"
     final: str  # "ibp" | "crown" | "alpha"
     intersect: bool = True
+    intersect_intermediate: bool = False
     sparse: bool = True
     max_spec: int | None = None
     crown_max_neurons: int | None = None
@@ -68,6 +69,12 @@ class Propagator:
     def run(self) -> Interval:
         ops, s = self.ops, self.settings
         targets = {op.inputs[0] for op in ops if isinstance(op, ActivationOp)}
+        crown_targets = s.intermediate == "crown"
+        # Plain IBP (from the input box alone) for the final intersection, kept separately
+        # when the known bounds are raw CROWN bounds (they can be looser than IBP somewhere).
+        plain: dict[int, Interval] | None = (
+            {} if crown_targets and s.intersect and not s.intersect_intermediate else None
+        )
         for i, op in enumerate(ops):
             if isinstance(op, InputOp):
                 self.known[i] = self.boxes[op.index]
@@ -76,11 +83,13 @@ class Propagator:
                 self.known[i] = (v, v)
             else:
                 ibp = op.ibp(*[self.known[j] for j in op.inputs])
-                if i in targets and i != self.graph.output and s.intermediate == "crown":
+                if plain is not None:
+                    plain[i] = op.ibp(*[plain.get(j, self.known[j]) for j in op.inputs])
+                if i in targets and i != self.graph.output and crown_targets:
                     ibp = self.crown_intermediate(i, ibp)
                 self.known[i] = ibp
         out = self.graph.output
-        lo, hi = self.known[out]
+        lo, hi = self.known[out] if plain is None else plain[out]
         if s.final != "ibp":
             rows = self.ops[out].shape
             n = _numel(rows)
@@ -134,7 +143,7 @@ class Propagator:
             if s.crown_max_neurons is not None and n > s.crown_max_neurons:
                 return ibp
             new_lo, new_hi = self.all_bounds(i, n)
-        if s.intersect:
+        if s.intersect_intermediate:
             new_lo, new_hi = torch.maximum(new_lo, lo_f), torch.minimum(new_hi, hi_f)
         return new_lo.reshape(shape), new_hi.reshape(shape)
 

@@ -111,9 +111,12 @@ _BATCHNORM = (nn.BatchNorm1d, nn.BatchNorm2d)
 class _Builder:
     """Walks the fx graph once, producing ops; knows concrete values from the probe run."""
 
-    def __init__(self, module: nn.Module, dtype: torch.dtype, smooth_s_shaped: bool) -> None:
+    def __init__(
+        self, module: nn.Module, dtype: torch.dtype, smooth_s_shaped: bool, device: torch.device
+    ) -> None:
         self.module = module
         self.dtype = dtype
+        self.device = device
         self.smooth = smooth_s_shaped
         self.ops: list[Op] = []
         self.index: dict[fx.Node, int] = {}  # fx node -> op index (variables and used constants)
@@ -137,10 +140,10 @@ class _Builder:
 
     def constant_per_sample(self, value: Any, shape: tuple[int, ...], where: str) -> Tensor:
         """A constant operand as a tensor broadcastable to the per-sample shape."""
-        t = torch.as_tensor(value)
+        t = torch.as_tensor(value, device=self.device)
         if not t.is_floating_point():
             t = t.to(self.dtype)
-        t = self.cast(t)
+        t = self.cast(t).to(self.device)
         if t.dim() > len(shape):
             lead = t.shape[: t.dim() - len(shape)]
             if any(d != 1 for d in lead):
@@ -390,7 +393,7 @@ class _Builder:
             self.mul_or_div(node, t in _DIV or t == "div", shape, where)
         elif name_is({"neg"}, _NEG):
             x = self.single_input(node, var_args, where)
-            minus = torch.tensor(-1.0, dtype=self.dtype)
+            minus = torch.tensor(-1.0, dtype=self.dtype, device=self.device)
             self.add(ScaleOp((x,), shape, where, scale=minus), node)
         elif is_fn and t in _CAT:
             self.concat(node, shape, where)
@@ -416,7 +419,7 @@ class _Builder:
         if a_var:  # x + c or x - c
             op = ScaleOp((self.index[var],), shape, where, shift=c * sign)
         else:  # c + x or c - x
-            scale = None if sign == 1 else torch.tensor(-1.0, dtype=self.dtype)
+            scale = None if sign == 1 else torch.tensor(-1.0, dtype=self.dtype, device=self.device)
             op = ScaleOp((self.index[var],), shape, where, scale=scale, shift=c)
         self.add(op, node)
 
@@ -516,7 +519,7 @@ def build_graph(
     probe_dtype = param.dtype if param is not None and param.is_floating_point() else dtype
     probes = [c[:1].expand(_PROBE_BATCH, *c.shape[1:]).to(probe_dtype) for c in centres]
     _check_modes(module, graph)
-    return _Builder(module, dtype, smooth_s_shaped).build(graph, probes)
+    return _Builder(module, dtype, smooth_s_shaped, centres[0].device).build(graph, probes)
 
 
 def _check_modes(module: nn.Module, graph: fx.Graph) -> None:

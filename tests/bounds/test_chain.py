@@ -25,8 +25,8 @@ def test_fast_path_equals_generic_pass(family, seed):
     lo = lows[0] if len(lows) == 1 else tuple(lows)
     hi = highs[0] if len(highs) == 1 else tuple(highs)
     for method in ("crown", "crown-ibp"):
-        for intersect in (True, False):
-            kw = dict(intersect=intersect, max_batch=5)
+        for intersect, tight in ((True, False), (False, False), (True, True)):
+            kw = dict(intersect=intersect, intersect_intermediate=tight, max_batch=5)
             fast = compute_bounds(net, lo, hi, method, **kw)
             slow = compute_bounds(net, lo, hi, method, fast_path=False, **kw)
             assert torch.allclose(fast[0], slow[0], atol=1e-11, rtol=0)

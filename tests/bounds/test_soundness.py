@@ -12,13 +12,15 @@ from spvt_rl.bounds import compute_bounds
 from tests.bounds.nets import FAMILIES, assert_contains, build, random_boxes
 
 METHODS = ("ibp", "crown", "crown-ibp", "alpha-crown")
-# (method, intersect) pairs: IBP has nothing to intersect with.
-RUNS = [("ibp", True)] + [(m, x) for m in METHODS[1:] for x in (True, False)]
+# (method, options): IBP has nothing to intersect with; CROWN-IBP has no CROWN intermediates.
+FINAL, RAW, TIGHT = {}, {"intersect": False}, {"intersect_intermediate": True}
+RUNS = [("ibp", FINAL)] + [("crown", o) for o in (FINAL, RAW, TIGHT)]
+RUNS += [("crown-ibp", o) for o in (FINAL, RAW)] + [("alpha-crown", o) for o in (RAW, TIGHT)]
 FAST = dict(alpha_iterations=5)
 
 
 @pytest.mark.parametrize("family", FAMILIES)
-@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), radius=st.sampled_from([0.05, 0.5, 2.0]))
 def test_every_method_contains_sampled_outputs(family, seed, radius):
     gen = torch.Generator().manual_seed(seed)
@@ -26,8 +28,8 @@ def test_every_method_contains_sampled_outputs(family, seed, radius):
     lows, highs = random_boxes(shapes, 3, gen, max_radius=radius)
     lo_arg = lows[0] if len(lows) == 1 else tuple(lows)
     hi_arg = highs[0] if len(highs) == 1 else tuple(highs)
-    for method, intersect in RUNS:
-        lb, ub = compute_bounds(net, lo_arg, hi_arg, method, intersect=intersect, **FAST)
+    for method, options in RUNS:
+        lb, ub = compute_bounds(net, lo_arg, hi_arg, method, **options, **FAST)
         assert lb.shape == ub.shape
         assert bool((lb <= ub + 1e-12 * (1 + ub.abs())).all())
         assert_contains(net, lows, highs, lb, ub, n=700, gen=gen)
@@ -42,14 +44,17 @@ def test_tightness_order_per_output(family, seed):
     lows, highs = random_boxes(shapes, 4, gen, max_radius=0.7)
     lo_arg = lows[0] if len(lows) == 1 else tuple(lows)
     hi_arg = highs[0] if len(highs) == 1 else tuple(highs)
-    width = {}
-    for method in METHODS:
-        lb, ub = compute_bounds(net, lo_arg, hi_arg, method, **FAST)
-        width[method] = ub - lb
     tol = 1e-9
-    assert bool((width["alpha-crown"] <= width["crown"] + tol).all())
-    assert bool((width["crown"] <= width["ibp"] + tol).all())
-    assert bool((width["crown-ibp"] <= width["ibp"] + tol).all())
+    for tight in (False, True):
+        width = {}
+        for method in METHODS:
+            lb, ub = compute_bounds(
+                net, lo_arg, hi_arg, method, intersect_intermediate=tight, **FAST
+            )
+            width[method] = ub - lb
+        assert bool((width["alpha-crown"] <= width["crown"] + tol).all())
+        assert bool((width["crown"] <= width["ibp"] + tol).all())
+        assert bool((width["crown-ibp"] <= width["ibp"] + tol).all())
 
 
 def test_float32_bounds_contain_outputs():
