@@ -77,7 +77,8 @@ def find_chain(graph: BoundGraph) -> Chain | None:
 
 def box_exact(graph: BoundGraph, node: int) -> bool:
     """True when IBP of `node` is exact: one affine op applied to inputs through ops that map
-    boxes to boxes exactly (elementwise scale/shift, reshape, concatenation)."""
+    boxes to boxes exactly (elementwise scale/shift, reshape, concatenation), each value used
+    once (a value used twice would be treated by IBP as two independent copies)."""
     op = graph.ops[node]
     if not isinstance(op, AffineOp):
         return False
@@ -85,6 +86,8 @@ def box_exact(graph: BoundGraph, node: int) -> bool:
         if j == node:
             continue
         if not isinstance(graph.ops[j], (InputOp, ConstantOp, ScaleOp, ReshapeOp, ConcatOp)):
+            return False
+        if not isinstance(graph.ops[j], ConstantOp) and len(graph.consumers[j]) != 1:
             return False
     return True
 

@@ -122,3 +122,22 @@ def test_221_net_with_unstable_neurons_against_dense_grid(method):
     if method != "ibp":
         assert torch.allclose(lb, torch.tensor([[-1.25]], dtype=D), atol=1e-12)
         assert torch.allclose(ub, torch.tensor([[2.0]], dtype=D), atol=1e-12)
+
+
+def test_input_used_twice_is_not_treated_as_independent():
+    """cat([x, x]) -> Linear: IBP would add |W1| r + |W2| r; CROWN must see one x."""
+
+    class Twice(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.lin = nn.Linear(2, 1).double()
+            with torch.no_grad():
+                self.lin.weight.copy_(torch.tensor([[1.0, -1.0]], dtype=D))
+                self.lin.bias.zero_()
+
+        def forward(self, x):
+            return torch.relu(self.lin(torch.cat([x, x], 1)))
+
+    lo, hi = box([[-1.0]], [[1.0]])
+    lb, ub = compute_bounds(Twice(), lo, hi, "crown", intersect=False)
+    assert torch.allclose(lb, torch.zeros_like(lb)) and torch.allclose(ub, torch.zeros_like(ub))
