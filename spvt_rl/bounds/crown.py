@@ -67,6 +67,15 @@ class Propagator:
 
     # --- forward walk ------------------------------------------------------------------------
     def run(self) -> Interval:
+        try:
+            return self._run()
+        finally:
+            # ChainPath and Propagator refer to each other: break the cycle so the large
+            # per-sample tensors are freed now, not at the next garbage collection.
+            self.chain = None
+            self._relax.clear()
+
+    def _run(self) -> Interval:
         ops, s = self.ops, self.settings
         targets = {op.inputs[0] for op in ops if isinstance(op, ActivationOp)}
         crown_targets = s.intermediate == "crown"
