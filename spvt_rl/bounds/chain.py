@@ -259,8 +259,11 @@ class ChainPath:
         return torch.cat([stable, W_u], 1)
 
     # --- bounding ----------------------------------------------------------------------------
-    def rows(self, node: int, idx: Tensor, valid: Tensor | None = None) -> Tensor:
-        """Lower bounds [B, 2R] of rows (+e_idx, -e_idx) of dense node `node`.
+    def rows(
+        self, node: int, idx: Tensor, valid: Tensor | None = None, sides: str = "both"
+    ) -> Tensor:
+        """Lower bounds [B, 2R] of rows (+e_idx, -e_idx) of dense node `node` ([B, R] of the
+        +e rows for sides="lower", of the -e rows for sides="upper").
 
         idx [Bx, R] are neuron indices; `valid` [B, R] (optional) marks the rows that matter
         (valid rows first), so each group can stop at its own longest row list.
@@ -270,19 +273,25 @@ class ChainPath:
         for j in range(k):
             self.finalize(j)
         batch, r = self.batch, idx.shape[1]
+        blocks = 2 if sides == "both" else 1
         n_rows = valid.sum(1) if valid is not None else torch.full((batch,), r, device=idx.device)
-        out = torch.zeros(batch, 2 * r, dtype=PT.dtype, device=PT.device)
-        for gi, G in enumerate(self.group_list(k - 1, 2 * r)):
+        out = torch.zeros(batch, blocks * r, dtype=PT.dtype, device=PT.device)
+        for gi, G in enumerate(self.group_list(k - 1, blocks * r)):
             rg = int(n_rows[G].max())
+            if rg == 0:
+                continue
             cols = idx[G, :rg] if idx.shape[0] > 1 else idx[:, :rg]
             keep = self.keep[gi][k]
             block = PT[0][keep].unsqueeze(0) if PT.shape[0] == 1 else PT[G[:, None], keep]
-            C = _gather_cols(block, torch.cat([cols, cols], 1))
+            C = _gather_cols(block, torch.cat([cols] * blocks, 1))
             C = C.expand(G.numel(), -1, -1).contiguous() if C.shape[0] == 1 else C
-            C[..., rg:].neg_()
+            if sides == "both":
+                C[..., rg:].neg_()
+            elif sides == "upper":
+                C.neg_()
             val = self._substitute(C, k - 1, gi)
             span = torch.arange(rg, device=G.device)
-            out[G[:, None], torch.cat([span, r + span])] = val
+            out[G[:, None], torch.cat([span, r + span]) if blocks == 2 else span] = val
         return out
 
     def output_rows(self) -> Tensor:

@@ -28,7 +28,7 @@ from spvt_rl.bounds.ops.base import AffineOp, ConstantOp, InputOp, Interval, con
 from spvt_rl.bounds.ops.linear import DenseOp
 
 #: Fewest rows (per sample) for which the dense-chain pass is used instead of the generic one.
-CHAIN_MIN_ROWS = 8
+CHAIN_MIN_ROWS = 4
 
 
 @dataclass
@@ -139,15 +139,27 @@ class Propagator:
                 r = int(counts.max()) if counts.numel() else 0
             if r == 0 or (s.crown_max_neurons is not None and r > s.crown_max_neurons):
                 return ibp
-            with torch.no_grad():
-                order = torch.argsort((~unstable).to(torch.int8), dim=1, stable=True)
-                idx = order[:, :r]
-                valid = torch.arange(r, device=lo.device)[None, :] < counts[:, None]
-                write = torch.where(valid, idx, n)  # column n is a scratch slot
-            c_lo, c_hi = self.rows_bounds(i, idx, valid=valid)
+            idx, valid = _compact(unstable, r)
             pad = torch.zeros(self.batch, 1, dtype=lo.dtype, device=lo.device)
-            new_lo = torch.cat([lo_f, pad], 1).scatter(1, write, c_lo)[:, :n]
-            new_hi = torch.cat([hi_f, pad], 1).scatter(1, write, c_hi)[:, :n]
+            plain_relu = all(self.ops[c].negative_slope == 0 for c in self.graph.consumers[i])
+            if plain_relu:
+                # Upper bounds first: a neuron they prove dead needs no lower bound (its
+                # relaxation is 0 whatever l is, and so is its IBP image).
+                _, c_hi = self.rows_bounds(i, idx, valid=valid, sides="upper")
+                new_hi = _scatter(hi_f, pad, idx, valid, c_hi)
+                with torch.no_grad():
+                    alive = valid & (c_hi > 0)
+                    r_alive = int(alive.sum(1).max())
+                    slots, valid_l = _compact(alive, r_alive)
+                    idx_l = torch.gather(idx, 1, slots)
+                new_lo = lo_f
+                if r_alive > 0:
+                    c_lo, _ = self.rows_bounds(i, idx_l, valid=valid_l, sides="lower")
+                    new_lo = _scatter(lo_f, pad, idx_l, valid_l, c_lo)
+            else:
+                c_lo, c_hi = self.rows_bounds(i, idx, valid=valid)
+                new_lo = _scatter(lo_f, pad, idx, valid, c_lo)
+                new_hi = _scatter(hi_f, pad, idx, valid, c_hi)
         else:
             if s.crown_max_neurons is not None and n > s.crown_max_neurons:
                 return ibp
@@ -166,16 +178,20 @@ class Propagator:
         per_row = 2 * width * item * self.batch  # two rows (lower, upper) per neuron
         return max(1, s.memory_budget // per_row)
 
-    def rows_bounds(self, start: int, idx: Tensor, alphas=None, valid=None) -> Interval:
+    def rows_bounds(
+        self, start: int, idx: Tensor, alphas=None, valid=None, sides: str = "both"
+    ) -> tuple[Tensor | None, Tensor | None]:
         """Lower/upper CROWN bounds of neurons `idx` [Bx, R] (flat indices) of node `start`;
-        `valid` [B, R] optionally marks the rows that matter (the rest may be left at 0)."""
+        `valid` [B, R] optionally marks the rows that matter (the rest may be left at 0);
+        `sides` ("both", "lower", "upper") says which bounds to compute (None for the other)."""
         # The chain pass pays off with many rows per sample; a handful of rows (a narrow
         # layer, the output) is cheaper through the generic pass, which batches all samples.
+        blocks = 2 if sides == "both" else 1
         use_chain = (
             alphas is None
             and self.chain is not None
             and start in self.chain.layer_of
-            and 2 * idx.shape[1] > CHAIN_MIN_ROWS
+            and blocks * idx.shape[1] > CHAIN_MIN_ROWS
         )
         if use_chain:  # works in small sample groups: memory is no concern
             chunk = idx.shape[1] if self.settings.max_spec is None else int(self.settings.max_spec)
@@ -186,13 +202,18 @@ class Propagator:
             part = idx[:, k : k + chunk]
             if use_chain:
                 part_valid = None if valid is None else valid[:, k : k + chunk]
-                val = self.chain.rows(start, part, part_valid)
+                val = self.chain.rows(start, part, part_valid, sides)
             else:
-                val = self.backward(start, part, alphas)
+                val = self.backward(start, part, alphas, sides)
             r = part.shape[1]
-            lows.append(val[:, :r])
-            highs.append(-val[:, r:])
-        return torch.cat(lows, 1), torch.cat(highs, 1)
+            if sides == "both":
+                lows.append(val[:, :r])
+                highs.append(-val[:, r:])
+            elif sides == "lower":
+                lows.append(val)
+            else:
+                highs.append(-val)
+        return (torch.cat(lows, 1) if lows else None), (torch.cat(highs, 1) if highs else None)
 
     def all_bounds(self, start: int, n: int) -> Interval:
         idx = torch.arange(n, device=self.boxes[0][0].device)[None, :]
@@ -216,21 +237,22 @@ class Propagator:
             )
         return self._relax[n]
 
-    def backward(self, start: int, idx: Tensor, alphas=None) -> Tensor:
-        """Lower bounds [B, 2R] of the rows (+e_idx, -e_idx) of node `start`.
+    def backward(self, start: int, idx: Tensor, alphas=None, sides: str = "both") -> Tensor:
+        """Lower bounds [B, 2R] of the rows (+e_idx, -e_idx) of node `start` ([B, R] of the
+        +e rows for sides="lower", of the -e rows for sides="upper").
 
         `alphas` (alpha-CROWN) maps activation nodes to their per-row parameters and gives the
         (detached) known bounds to relax with; None uses the cached CROWN relaxations.
         """
         ops = self.ops
-        r = idx.shape[1]
-        self.stats["rows"] += 2 * r * max(idx.shape[0], 1)
-        idx2 = torch.cat([idx, idx], 1)
         dtype = self.boxes[0][0].dtype
         device = idx.device
+        signs = {"both": (1.0, -1.0), "lower": (1.0,), "upper": (-1.0,)}[sides]
+        idx2 = torch.cat([idx] * len(signs), 1)
         sign = torch.cat(
-            [torch.ones(r, dtype=dtype, device=device), -torch.ones(r, dtype=dtype, device=device)]
+            [torch.full((idx.shape[1],), v, dtype=dtype, device=device) for v in signs]
         )
+        self.stats["rows"] += idx2.shape[1] * max(idx.shape[0], 1)
         acc: dict[int, Tensor] = {}
         total: Tensor | int = 0
         op = ops[start]
@@ -243,9 +265,9 @@ class Propagator:
             order = order[1:]
         else:
             n = _numel(op.shape)
-            A0 = torch.zeros(idx2.shape[0], 2 * r, n, dtype=dtype, device=device)
+            A0 = torch.zeros(idx2.shape[0], idx2.shape[1], n, dtype=dtype, device=device)
             A0.scatter_(2, idx2.unsqueeze(-1), sign[None, :, None].expand(idx2.shape[0], -1, 1))
-            acc[start] = A0.reshape(idx2.shape[0], 2 * r, *op.shape)
+            acc[start] = A0.reshape(idx2.shape[0], idx2.shape[1], *op.shape)
         for node in order:
             A = acc.pop(node, None)
             if A is None:
@@ -273,8 +295,8 @@ class Propagator:
                 if bias is not None:
                     total = total + bias
         if isinstance(total, int):
-            return torch.zeros(self.batch, 2 * r, dtype=dtype, device=device)
-        return total.expand(self.batch, 2 * r)
+            return torch.zeros(self.batch, idx2.shape[1], dtype=dtype, device=device)
+        return total.expand(self.batch, idx2.shape[1])
 
     # --- output ------------------------------------------------------------------------------
     def final_bounds(self, out: int, n: int) -> Interval:
@@ -344,6 +366,21 @@ class Propagator:
             lows.append(val[:, :r])
             highs.append(-val[:, r:])
         return torch.cat(lows, 1), torch.cat(highs, 1)
+
+
+def _compact(mask: Tensor, r: int) -> tuple[Tensor, Tensor]:
+    """Per sample, the positions where `mask` [B, N] holds, first, padded to r: (idx, valid)."""
+    with torch.no_grad():
+        order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)[:, :r]
+        valid = torch.arange(r, device=mask.device)[None, :] < mask.sum(1)[:, None]
+    return order, valid
+
+
+def _scatter(base: Tensor, pad: Tensor, idx: Tensor, valid: Tensor, values: Tensor) -> Tensor:
+    """`base` [B, N] with `values` [B, R] written at idx where valid (differentiably)."""
+    n = base.shape[1]
+    write = torch.where(valid, idx, n)  # column n is a scratch slot
+    return torch.cat([base, pad], 1).scatter(1, write, values)[:, :n]
 
 
 def _select_rows(improved: Tensor, new: Tensor, old: Tensor, batch_dim: int) -> Tensor:
