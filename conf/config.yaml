@@ -52,6 +52,7 @@ train:
   resume: false            # true: continue this config's checkpoint; or a checkpoint path
   spv: true                # after training, SPV of anchor and trained controller (same states)
   spv_seed: 2024           # SPV initial states: own seeded stream, disjoint from training states
+  holdout: 2000            # finite-pool tasks (carla_ref): states never trained on (>= verify.n)
   init: null               # start from this controller checkpoint instead of the anchor
   stop_after: null         # stop after this many epochs/updates (resume later)
   threads: null            # torch CPU threads (null: torch's default)

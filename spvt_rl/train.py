@@ -70,12 +70,15 @@ def split_initial_states(cfg: DictConfig, task: Task) -> tuple[StateDraw, Tensor
         return task.sample_initial_states, spv, f"{user_states}"
     g = make_generator(derived_seed(int(cfg.train.spv_seed), "spv-states"))
     if pool is not None:
-        if n >= pool.shape[0]:
-            raise ValueError(f"verify.n={n} leaves no training states in the pool of {len(pool)}")
+        # hold out max(n, train.holdout) states, so that runs verified on fewer states still
+        # never train on the states a full-size SPV (the first `holdout`) will use
+        held = max(n, int(cfg.train.get("holdout") or 0))
+        if held >= pool.shape[0]:
+            raise ValueError(f"holding out {held} states leaves none of the pool of {len(pool)}")
         perm = torch.randperm(pool.shape[0], generator=g)
-        spv, train = pool[perm[:n]], pool[perm[n:]]
+        spv, train = pool[perm[:n]], pool[perm[held:]]
         text = (
-            f"{n} states held out of the task's pool of {pool.shape[0]} (seed "
+            f"{n} of {held} states held out of the task's pool of {pool.shape[0]} (seed "
             f"{cfg.train.spv_seed}); training draws from the other {train.shape[0]}"
         )
         return _pool_draw(train), spv, text

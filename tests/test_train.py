@@ -64,6 +64,11 @@ def test_spv_states_are_held_out_of_the_training_pool(carla_reference_dir):
     assert not spv_rows & {tuple(r) for r in train.tolist()}
     # the same seed holds out the same states (a sweep compares on identical states)
     assert torch.equal(spv, split_initial_states(cfg, task)[1])
+    # a smaller SPV uses the first of the same held-out states, never trained on either
+    small = split_initial_states(_cfg(carla_reference_dir, "verify.n=100"), task)[1]
+    assert torch.equal(small, spv[:100])
+    held = split_initial_states(_cfg(carla_reference_dir, "verify.n=2000"), task)[1]
+    assert not {tuple(r) for r in held.tolist()} & {tuple(r) for r in train.tolist()}
 
 
 def _cli(args: list[str], env_home: Path, cwd: Path) -> subprocess.CompletedProcess:
