@@ -9,6 +9,7 @@ verify:
   n: 50
   k_max: 10
   chunk_size: 50
+  threads: 1             # small bound passes: one thread is faster and steadier on a shared CPU
   falsify:
     samples: 4
     pgd_steps: 3
