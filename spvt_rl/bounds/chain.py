@@ -134,10 +134,8 @@ class _Unstable:
     start: int  # row of these variables in the coefficient layout [1 + x + earlier vars]
     count: int
     PT: Tensor  # [Bx, start, m]: their h = P v + q as columns (row 0 = q)
-    uw: Tensor  # [Bx, m, 1] relaxation at the unstable neurons (0 on padding slots):
-    dw: Tensor  # upper slope, lower minus upper slope,
-    ub: Tensor  # [Bx, 1, m] upper intercept,
-    db: Tensor  # lower minus upper intercept
+    rel: Tensor  # [Bx, 4, m] relaxation at the unstable neurons (0 on padding slots): upper
+    # slope, lower minus upper slope, upper intercept, lower minus upper intercept
 
 
 class ChainPath:
@@ -220,10 +218,8 @@ class ChainPath:
         self.counts[k] = (
             counts if isinstance(act, ReLUOp) else torch.full_like(lo[:, 0], n, dtype=torch.long)
         )
-        self.unstable[k] = _Unstable(
-            PT.shape[1], m, PT_u,
-            uw.unsqueeze(-1), (lw - uw).unsqueeze(-1), ub.unsqueeze(1), (lb - ub).unsqueeze(1),
-        )  # fmt: skip
+        rel = torch.stack([uw, lw - uw, ub, lb - ub], 1)
+        self.unstable[k] = _Unstable(PT.shape[1], m, PT_u, rel)
         if self.groups is not None:
             self._group_blocks(k)
 
@@ -341,6 +337,13 @@ class ChainPath:
             self.keep = [{0: base} for _ in self.groups]
             self.m = [{} for _ in self.groups]
             self.blocks = [{} for _ in self.groups]
+            self.centre_radius = [
+                (
+                    ((self.x_lo[G] + self.x_hi[G]) / 2).unsqueeze(1),
+                    ((self.x_hi[G] - self.x_lo[G]) / 2).unsqueeze(1),
+                )
+                for G in self.groups
+            ]
             for j in sorted(self.unstable):
                 self._group_blocks(j)
         return self.groups
@@ -355,12 +358,13 @@ class ChainPath:
             self.keep[gi][k + 1] = torch.cat(
                 [keep, torch.arange(u.start, u.start + mk, device=keep.device)]
             )
+            rel = _take(u.rel, G)[..., :mk]  # [g, 4, m]: one gather for the four vectors
             self.blocks[gi][k] = (
                 _take_block(u.PT, G, keep, mk),
-                _take(u.uw, G)[:, :mk],
-                _take(u.dw, G)[:, :mk],
-                _take(u.ub, G)[..., :mk],
-                _take(u.db, G)[..., :mk],
+                rel[:, 0].unsqueeze(-1),  # uw [g, m, 1]
+                rel[:, 1].unsqueeze(-1),  # dw
+                rel[:, 2:3],  # ub [g, 1, m]
+                rel[:, 3:4],  # db
             )
 
     def _substitute(self, C: Tensor, top: int, gi: int) -> Tensor:
@@ -382,10 +386,7 @@ class ChainPath:
             # baddbmm_ on the strided prefix falls back to a slow per-sample loop)
             C = torch.baddbmm(C[:, :start], _batched(PT_u, new), new)
             C[:, :1] += icpt
-        G = self.groups[gi]
-        x_lo, x_hi = self.x_lo[G], self.x_hi[G]
-        c = ((x_lo + x_hi) / 2).unsqueeze(1)
-        rad = ((x_hi - x_lo) / 2).unsqueeze(1)
+        c, rad = self.centre_radius[gi]
         X = C[:, 1:]
         if X.shape[0] == 1:
             val = c @ X[0] - rad @ X[0].abs()
