@@ -25,7 +25,7 @@ from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torch import nn
+from torch import Tensor, nn
 
 from spvt_rl.config import hydra_command, to_container
 from spvt_rl.loggers import close_logger, make_logger
@@ -240,6 +240,11 @@ def _train_ppo(cfg, task, controller, rng, logger, resume, device):
         generator = ensure_generator(cfg)
     elif obs != "camera":
         raise ValueError(f"pretrain.ppo.obs must be camera or generator, got {obs!r}")
+    init = str(ppo.get("init", "default"))
+    if init == "hover":
+        init_to_constant_output(controller, hover_output_of(task, rng))
+    elif init != "default":
+        raise ValueError(f"pretrain.ppo.init must be default or hover, got {init!r}")
 
     def make_env():
         return make_task_env(
@@ -263,6 +268,30 @@ def _train_ppo(cfg, task, controller, rng, logger, resume, device):
         progress=bool(cfg.pretrain.progress),
         device=device,
     )
+
+
+def hover_output_of(task: Task, rng: torch.Generator) -> Tensor:
+    """Mean controller output of the task's `hover_output` law over initial states."""
+    law = getattr(task, "hover_output", None)
+    if law is None:
+        raise ValueError(f"pretrain.ppo.init=hover needs a task with hover_output ({task.name})")
+    return law(task.sample_initial_states(256, rng)).mean(dim=0)
+
+
+@torch.no_grad()
+def init_to_constant_output(controller: nn.Module, output: Tensor, gain: float = 0.01) -> None:
+    """Start an MLP controller (ending Linear -> Tanh) near the constant `output` in (-1, 1).
+
+    The last Linear's bias becomes atanh(output) and its weights are scaled by `gain`, so the
+    first policy holds e.g. the hover thrust instead of a random one, and PPO learns the
+    image feedback from there (the usual small-last-layer initialisation of RL policies).
+    """
+    last = [m for m in controller.modules() if isinstance(m, nn.Linear)][-1]
+    target = output.to(last.bias).clamp(-0.99, 0.99)
+    if target.shape != last.bias.shape:
+        raise ValueError(f"output {tuple(target.shape)} != action {tuple(last.bias.shape)}")
+    last.weight.mul_(gain)
+    last.bias.copy_(torch.atanh(target))
 
 
 # ---- closed-loop summary -----------------------------------------------------------------------

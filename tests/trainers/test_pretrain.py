@@ -95,3 +95,14 @@ def test_ppo_on_generator_observations(home, tmp_path):
     assert info["method"] == "ppo" and info["frames"] == cfg.pretrain.ppo.total_frames
     camera = compose(["task=lane", "preset=smoke", f"home={home}", "pretrain.method=ppo"])
     assert pre.anchor_stage(camera).key != pre.anchor_stage(cfg).key
+
+
+def test_hover_initialisation_starts_ppo_at_the_hover_output():
+    task = pre.make_task({"name": "drone"})
+    target = pre.hover_output_of(task, torch.Generator().manual_seed(0))
+    assert target.shape == (4,) and target.abs().max() < 1
+    torch.manual_seed(0)
+    ctrl = MLPController(task.image_shape, 4, hidden=(32, 16))
+    pre.init_to_constant_output(ctrl, target)
+    out = ctrl(torch.rand(16, *task.image_shape) * 2 - 1)
+    assert torch.allclose(out, target.expand_as(out), atol=0.02)
