@@ -152,7 +152,9 @@ pretrain:
   progress: true
   ppo:                     # drone (paper appendix table)
     obs: ${env.obs}        # camera | generator (g with fresh z per step)
-    init: hover            # hover: start at the task's hover output (small last layer); default
+    init: auto             # auto: hover where the task has a hover law (drone), else default;
+                           # hover: start at the task's hover output (small last layer);
+                           # default: the layers' usual random initialisation
     num_envs: 8
     lr: 3.0e-4
     warmup_frames: 3000    # linear learning-rate warm-up over the first frames

@@ -51,9 +51,9 @@ def make_logger(cfg: Mapping[str, Any] | Any, out_dir: str | Path, exp_name: str
                 "logger=tensorboard needs the tensorboard package (pip install tensorboard)"
             )
         return TensorboardLogger(exp_name, log_dir=str(out_dir / "tb"))
+    offline = _wandb_offline(cfg.get("offline", "auto"))
     if importlib.util.find_spec("wandb") is None:
         raise ImportError("logger=wandb needs the wandb package (pip install 'spvt-rl[wandb]')")
-    offline = _wandb_offline(cfg.get("offline", "auto"))
     if offline:
         os.environ.setdefault("WANDB_MODE", "offline")
     return WandbLogger(

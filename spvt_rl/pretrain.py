@@ -240,11 +240,13 @@ def _train_ppo(cfg, task, controller, rng, logger, resume, device):
         generator = ensure_generator(cfg)
     elif obs != "camera":
         raise ValueError(f"pretrain.ppo.obs must be camera or generator, got {obs!r}")
-    init = str(ppo.get("init", "default"))
+    init = str(ppo.get("init", "auto"))
+    if init == "auto":
+        init = "hover" if getattr(task, "hover_output", None) is not None else "default"
     if init == "hover":
         init_to_constant_output(controller, hover_output_of(task, rng))
     elif init != "default":
-        raise ValueError(f"pretrain.ppo.init must be default or hover, got {init!r}")
+        raise ValueError(f"pretrain.ppo.init must be auto, default or hover, got {init!r}")
 
     def make_env():
         return make_task_env(

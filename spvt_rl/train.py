@@ -245,11 +245,10 @@ def _table(curves: Mapping[str, Any], k_max: int, delta: float) -> dict[str, dic
     for name, r in curves.items():
         steps = np.asarray(r.verified_steps)
         row = {}
-        for k in REPORT_KS:
-            if k <= k_max:
-                frac = float(np.mean(steps >= k))
-                row[f"verified_K{k}"] = frac
-                row[f"hoeffding_lb_K{k}"] = float(stats.hoeffding_lb(frac, steps.size, delta))
+        for k in sorted({*(k for k in REPORT_KS if k <= k_max), k_max}):
+            frac = float(np.mean(steps >= k))
+            row[f"verified_K{k}"] = frac
+            row[f"hoeffding_lb_K{k}"] = float(stats.hoeffding_lb(frac, steps.size, delta))
         out[name] = row
     return out
 

@@ -34,3 +34,13 @@ def test_none_and_unknown_backends(tmp_path):
         make_logger({"backend": "nope"}, tmp_path, "x")
     with pytest.raises(ValueError, match="offline"):
         make_logger({"backend": "wandb", "offline": "sometimes"}, tmp_path, "x")
+
+
+@pytest.mark.skipif(importlib.util.find_spec("wandb") is None, reason="no wandb")
+def test_wandb_logger_runs_offline(tmp_path, monkeypatch):
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    logger = make_logger(compose(["logger=wandb"]).logger, tmp_path, "spvt")
+    log_scalars(logger, {"loss": 0.25}, step=1, prefix="train/")
+    close_logger(logger)
+    assert list((tmp_path / "wandb").rglob("*.wandb"))  # offline run files, for `wandb sync`
