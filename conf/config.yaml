@@ -113,6 +113,8 @@ gan:
   prior_weight: 5.0        # sliced-Wasserstein match of the codes E(o, s) to U(latent box)
   prior_projections: 16
   loss: bce                # bce (non-saturating) | hinge
+  reconstruction: encoder  # encoder: L1 on g(s, E(o, s)), small Assumption-1 epsilon;
+                           # random_z: the authors' recipe, g nearly ignores z (boundable loop)
   disc_channels: 16        # discriminator / encoder conv trunk width
   disc_hidden: 256
   heldout_fraction: 0.1    # held-out share of the dataset (metrics, PNG, Assumption 1)

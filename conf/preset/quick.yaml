@@ -28,3 +28,6 @@ pretrain:                # anchor: about a minute for lane (imitation), minutes 
     frames_per_batch: 2000
     epochs: 10
     total_frames: 20000
+verify:                  # SPV: N = 500 states (Hoeffding margin 0.055 at delta 0.05), K <= 20
+  n: 500
+  k_max: 20

@@ -17,6 +17,13 @@ a batch of codes E(o, s) and fresh uniform draws (as in a Wasserstein auto-encod
 random latents look like encoded real images instead of landing outside the codes' region, and
 an optional latent-regression term |E(g(s, z), s) - z| (BicycleGAN's cLR-GAN branch) that keeps
 g using z.
+
+`reconstruction="random_z"` is the SPVT authors' recipe instead: the L1 term compares g(s, z) for
+a *random* z with o. g then learns to nearly ignore z (the released CARLA generator's images move
+by about 0.01 over its whole latent box), which makes the closed loop far easier to bound at
+the price of a larger Assumption-1 epsilon. The encoder still learns to invert g (latent
+regression on detached fakes, so g is not pushed to use z), and the held-out metrics keep
+their meaning.
 """
 
 from __future__ import annotations
@@ -54,6 +61,7 @@ class GANSettings:
     prior_weight: float = 5.0
     prior_projections: int = 16
     loss: str = "bce"  # bce (non-saturating logistic) | hinge
+    reconstruction: str = "encoder"  # encoder: L1 on g(s, E(o, s)) | random_z: L1 on g(s, z~U)
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> GANSettings:
@@ -62,6 +70,10 @@ class GANSettings:
         settings = cls(**{k: values[k] for k in names if k in values})
         if settings.loss not in ("bce", "hinge"):
             raise ValueError(f"gan.loss must be 'bce' or 'hinge', got {settings.loss!r}")
+        if settings.reconstruction not in ("encoder", "random_z"):
+            raise ValueError(
+                f"gan.reconstruction must be 'encoder' or 'random_z', got {settings.reconstruction!r}"
+            )
         if settings.epochs < 0 or settings.batch_size < 1 or settings.min_steps < 0:
             raise ValueError("gan.epochs, gan.min_steps must be >= 0 and gan.batch_size >= 1")
         return settings
@@ -231,7 +243,7 @@ class CGANTrainer:
         # generator + encoder
         self.opt_g.zero_grad(set_to_none=True)
         loss_adv = _adv_g_loss(self.discriminator(fake_all, torch.cat([cond, cond])), s.loss)
-        loss_l1 = (recon - real).abs().mean()
+        loss_l1 = ((recon if s.reconstruction == "encoder" else fake) - real).abs().mean()
         loss = s.adv_weight * loss_adv + s.l1_weight * loss_l1
         loss_ortho = orthogonal_regularization(self.generator)
         loss = loss + s.ortho_weight * loss_ortho
@@ -242,7 +254,9 @@ class CGANTrainer:
             loss = loss + s.prior_weight * loss_prior
         loss_lr = torch.zeros((), device=real.device)
         if s.latent_reg_weight > 0:
-            loss_lr = (self.encoder(fake, cond) - z_rand).abs().mean()
+            # random_z: only the encoder learns to invert g; g is not pushed to use z
+            fake_in = fake if s.reconstruction == "encoder" else fake.detach()
+            loss_lr = (self.encoder(fake_in, cond) - z_rand).abs().mean()
             loss = loss + s.latent_reg_weight * loss_lr
         loss.backward()
         self.opt_g.step()

@@ -42,12 +42,12 @@ def _teacher_data(n: int, seed: int = 0):
         return teacher(z, cond), cond
 
 
-def _trainer(epochs: int, seed: int = 0) -> CGANTrainer:
+def _trainer(epochs: int, seed: int = 0, reconstruction: str = "encoder") -> CGANTrainer:
     torch.manual_seed(seed)
     g = init_orthogonal_(MLPGenerator(3, 2, SHAPE, hidden=(64, 64)))
     d = init_orthogonal_(ConditionalDiscriminator(SHAPE, 2, channels=8, hidden=64))
     e = init_orthogonal_(LatentEncoder(SHAPE, 2, 3, 1.0, channels=8, hidden=64))
-    settings = GANSettings(epochs=epochs, batch_size=64)
+    settings = GANSettings(epochs=epochs, batch_size=64, reconstruction=reconstruction)
     return CGANTrainer(g, d, e, 3, 1.0, settings, torch.Generator().manual_seed(seed))
 
 
@@ -80,6 +80,29 @@ def test_cgan_learns_a_known_generator():
     assert len(history) == 8
     assert after < 0.75 * min(before, mean_image_mse)  # beats the untrained net and the mean image
     assert history[-1]["lr"] < history[0]["lr"]  # cosine schedule moves
+
+
+def _latent_spread(generator: nn.Module, cond: torch.Tensor) -> float:
+    """Mean per-pixel range of g(s, z) over 64 random z at each fixed condition."""
+    rng = torch.Generator().manual_seed(7)
+    z = torch.rand(64, cond.shape[0], 3, generator=rng) * 2 - 1
+    with torch.no_grad():
+        images = torch.stack([generator.eval()(z_i, cond) for z_i in z])
+    return float((images.amax(0) - images.amin(0)).mean())
+
+
+def test_random_z_reconstruction_makes_the_generator_ignore_z():
+    """The authors' recipe (L1 on random-z fakes) trains g towards z-insensitive images; the
+    encoder recipe keeps the teacher's z-variation."""
+    images, cond = _teacher_data(1024)
+    spreads = {}
+    for mode in ("encoder", "random_z"):
+        trainer = _trainer(epochs=6, reconstruction=mode)
+        trainer.fit(images, cond, progress=False)
+        spreads[mode] = _latent_spread(trainer.generator, cond[:32])
+    assert spreads["random_z"] < 0.6 * spreads["encoder"], spreads
+    with pytest.raises(ValueError, match="reconstruction"):
+        GANSettings.from_mapping({"reconstruction": "median"})
 
 
 def test_cgan_rejects_bad_data():
