@@ -64,6 +64,7 @@ _GAN_KEY_FIELDS = (
     "prior_weight",
     "prior_projections",
     "loss",
+    "reconstruction",
     "disc_channels",
     "disc_hidden",
     "heldout_fraction",

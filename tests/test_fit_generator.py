@@ -58,10 +58,10 @@ def test_lane_generator_stage_builds_once_and_is_reused(home, tmp_path, monkeypa
     out = g(torch.zeros(3, g.latent_dim), task_cond)
     assert out.shape == (3, 1, 8, 16)
     # a different GAN setting is a different artifact
-    assert (
-        fg.generator_stage(_cfg(home, "task=lane", "gan.l1_weight=5")).key
-        != fg.generator_stage(cfg).key
-    )
+    for setting in ("gan.l1_weight=5", "gan.reconstruction=random_z"):
+        assert (
+            fg.generator_stage(_cfg(home, "task=lane", setting)).key != fg.generator_stage(cfg).key
+        )
 
 
 def test_drone_gets_the_cnn_generator(home, tmp_path):
