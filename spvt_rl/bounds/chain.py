@@ -240,7 +240,10 @@ class ChainPath:
         if s > 0:
             sig_s = torch.gather(sigma, 1, s_idx)  # 0 on padding slots
             if PT_prev.shape[0] == 1:  # shared previous layer: scale W instead of gathering
-                stable = torch.matmul(PT_prev * sigma[:, None, :], WT)
+                # one 2-D GEMM (a broadcast batched matmul would copy W per sample)
+                rows_prev = PT_prev.shape[1]
+                scaled = (PT_prev * sigma[:, None, :]).reshape(-1, PT_prev.shape[2])
+                stable = torch.mm(scaled, WT).reshape(-1, rows_prev, W.shape[0])
             else:
                 W_s = WT[s_idx] * sig_s[:, :, None]  # [B, s, N_k]
                 stable = torch.bmm(_gather_cols(PT_prev, s_idx), W_s)
@@ -248,7 +251,9 @@ class ChainPath:
             stable = W.new_zeros(1, PT_prev.shape[1], W.shape[0])
         if b is not None:
             stable[:, 0, :] += b
-        W_u = WT[idx] * vmask[:, :, None]  # [Bx, m, N_k]
+        # padding slots read an appended zero row (no mask multiply)
+        WT_pad = torch.cat([WT, WT.new_zeros(1, WT.shape[1])])
+        W_u = WT_pad[torch.where(vmask > 0, idx, WT.shape[0])]  # [Bx, m, N_k]
         if stable.shape[0] != W_u.shape[0]:
             bx = max(stable.shape[0], W_u.shape[0])
             stable, W_u = stable.expand(bx, -1, -1), W_u.expand(bx, -1, -1)
@@ -397,9 +402,10 @@ class ChainPath:
 
 def _take_block(t: Tensor, G: Tensor, rows: Tensor, cols: int) -> Tensor:
     """t[G][:, rows, :cols] as a contiguous tensor ([1, ...] shared tensors stay shared)."""
-    if t.shape[0] > 1:
-        t = t.index_select(0, G)
-    return t[..., :cols].index_select(1, rows)
+    t = t[..., :cols]
+    if t.shape[0] > 1:  # one copy of exactly the block (not the group's full rows first)
+        return t[G[:, None], rows]
+    return t.index_select(1, rows)
 
 
 def _take(t: Tensor, G: Tensor) -> Tensor:
