@@ -12,3 +12,6 @@ params:
   max_steer_deg: 30.0 # controller output a in [-1, 1] -> phi = a * 30 degrees
 verify:
   k_max: 50           # the authors report K up to 50
+quick:               # preset=quick keeps the paper's verification size (no generator to train)
+  verify_n: 2000
+  verify_k_max: 50
