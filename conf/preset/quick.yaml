@@ -28,6 +28,6 @@ pretrain:                # anchor: about a minute for lane (imitation), minutes 
     frames_per_batch: 2000
     epochs: 10
     total_frames: 20000
-verify:                  # SPV: N = 500 states (Hoeffding margin 0.055 at delta 0.05), K <= 20;
-  n: ${oc.select:task.quick.verify_n,500}          # a task may keep more (carla_ref: the
-  k_max: ${oc.select:task.quick.verify_k_max,20}   # paper's N = 2000, K = 50)
+verify:                  # SPV: N = 200 states (Hoeffding margin 0.087 at delta 0.05), K <= 10;
+  n: ${oc.select:task.quick.verify_n,200}          # a task may keep more (carla_ref: the
+  k_max: ${oc.select:task.quick.verify_k_max,10}   # paper's N = 2000, K = 50)
