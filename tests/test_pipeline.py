@@ -13,7 +13,8 @@ from spvt_rl.pipeline import REPORT_FILE, STAGES, run
 @pytest.mark.slow
 def test_smoke_pipeline_end_to_end(tmp_path, spvt_home):
     out = tmp_path / "run"
-    result = run(compose(["task=lane", "preset=smoke"]), out)
+    cfg = compose(["task=lane", "preset=smoke"])
+    result = run(cfg, out)
     assert set(result["seconds"]) == set(STAGES)
     report = (out / REPORT_FILE).read_text()
     for section in (
@@ -35,7 +36,7 @@ def test_smoke_pipeline_end_to_end(tmp_path, spvt_home):
     with (out / "verify" / "spv_steps.csv").open() as fh:
         rows = list(csv.reader(fh))
     assert rows[0] == ["anchor", "spvt"]
-    assert len(rows) - 1 == 50
+    assert len(rows) - 1 == cfg.verify.n
     with (out / "evaluate" / "eval_returns.csv").open() as fh:
         assert next(csv.reader(fh)) == ["episode", "anchor", "spvt"]
     # a second run reuses every cached stage (no retraining) and gives the same SPV counts

@@ -6,9 +6,9 @@ data:                    # collect: seconds
   preview_states: 3
   preview_omegas: 3
 verify:
-  n: 50
+  n: 20
   k_max: 10
-  chunk_size: 50
+  chunk_size: 20
   threads: 1             # small bound passes: one thread is faster and steadier on a shared CPU
   falsify:
     samples: 4
