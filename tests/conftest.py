@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 import pytest
+import torch
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,3 +39,20 @@ def spvt_home(tmp_path, monkeypatch) -> Path:
     home = tmp_path / "spvt-home"
     monkeypatch.setenv("SPVT_HOME", str(home))
     return home
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Small networks: one torch thread is as fast on an idle CPU and avoids OpenMP spin-waiting
+    (10-40x slowdowns) when other processes share the 2 cores. Use it per module with
+    `pytestmark = pytest.mark.usefixtures("one_torch_thread")`."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope="module")
+def home(tmp_path_factory) -> Path:
+    """One stage cache per test module: later tests reuse the artifacts of earlier ones."""
+    return tmp_path_factory.mktemp("spvt-home")

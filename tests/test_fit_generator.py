@@ -12,21 +12,7 @@ from spvt_rl.config import compose
 from spvt_rl.models.cnn_generator import CNNGenerator
 from spvt_rl.models.generator import MLPGenerator
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """These networks are small: one torch thread is as fast when the CPU is idle and avoids
-    OpenMP spin-waiting (10-40x slowdowns) when other processes share the 2 cores."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
-@pytest.fixture(scope="module")
-def home(tmp_path_factory):
-    """One stage cache for the module: later tests reuse the lane artifacts of earlier ones."""
-    return tmp_path_factory.mktemp("spvt-home")
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _cfg(home, *overrides: str):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import pytest
-import torch
 
 import spvt_rl.invert as inv
 from spvt_rl.config import compose
@@ -13,20 +12,7 @@ from spvt_rl.fit_generator import ensure_generator, generator_artifact
 from spvt_rl.tasks import make_task
 from spvt_rl.verify.command import resolve_image_eps
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """These networks are small: one torch thread is as fast when the CPU is idle and avoids
-    OpenMP spin-waiting (10-40x slowdowns) when other processes share the 2 cores."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
-@pytest.fixture(scope="module")
-def home(tmp_path_factory):
-    return tmp_path_factory.mktemp("spvt-home")
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_invert_writes_epsilon_that_the_verifier_reads(home, tmp_path, capsys):

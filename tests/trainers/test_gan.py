@@ -15,15 +15,7 @@ from spvt_rl.trainers.gan import (
     orthogonal_regularization,
 )
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """These networks are small: one torch thread is as fast when the CPU is idle and avoids
-    OpenMP spin-waiting (10-40x slowdowns) when other processes share the 2 cores."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 SHAPE = (1, 8, 16)

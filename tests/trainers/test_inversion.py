@@ -9,15 +9,7 @@ from spvt_rl.models.discriminator import init_orthogonal_
 from spvt_rl.models.generator import MLPGenerator
 from spvt_rl.trainers.inversion import invert_latents
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """These networks are small: one torch thread is as fast when the CPU is idle and avoids
-    OpenMP spin-waiting (10-40x slowdowns) when other processes share the 2 cores."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _generator(latent_dim: int = 4) -> MLPGenerator:

@@ -12,15 +12,7 @@ from spvt_rl.tasks import make_task
 from spvt_rl.tasks.env import SPVTEnv
 from spvt_rl.trainers.ppo_common import make_collector, make_ppo_modules, ppo_update
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """These networks are small: one torch thread is as fast when the CPU is idle and avoids
-    OpenMP spin-waiting (10-40x slowdowns) when other processes share the 2 cores."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _modules(task):

@@ -11,20 +11,7 @@ import spvt_rl.pretrain as pre
 from spvt_rl.config import compose
 from spvt_rl.models.controller import MLPController
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """These networks are small: one torch thread is as fast when the CPU is idle and avoids
-    OpenMP spin-waiting (10-40x slowdowns) when other processes share the 2 cores."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
-@pytest.fixture(scope="module")
-def home(tmp_path_factory):
-    return tmp_path_factory.mktemp("spvt-home")
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_lane_anchor_is_built_once_with_a_rollout_summary(home, tmp_path, monkeypatch, capsys):
