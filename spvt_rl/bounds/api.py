@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from spvt_rl.bounds.chain import find_chain
+from spvt_rl.bounds.chain import STRATEGIES, find_chain
 from spvt_rl.bounds.crown import Propagator, Settings
 from spvt_rl.bounds.errors import BoundsError
 from spvt_rl.bounds.graph import build_graph
@@ -95,6 +95,8 @@ def compute_bounds(
     alpha_lr_decay: float = 0.98,
     smooth_s_shaped: bool = False,
     fast_path: bool = True,
+    chain_strategy: str = "auto",
+    row_precision: str = "same",
 ) -> tuple[Tensor, Tensor]:
     """Elementwise bounds on `module(x)` for every `x` in the per-sample boxes.
 
@@ -130,6 +132,15 @@ def compute_bounds(
             (midpoint tangent when valid); default off = the classic CROWN relaxation.
         fast_path: use the exact dense-chain pass for MLP-shaped graphs (same bounds up to
             rounding, much faster); False forces the generic backward pass.
+        chain_strategy: how the fast path substitutes the rows of intermediate layers:
+            "variables" (in terms of the unstable neurons below; cheap when few are
+            unstable), "layers" (layer by layer through the weights, then the variable form
+            near the inputs; cheap when most are unstable) or "auto" (per sample group, the
+            cheaper of the two by a flop count). All three give the same bounds.
+        row_precision: "same" (the boxes' dtype) or "float32": with float64 boxes, the fast
+            path's intermediate-bound products run in float32 (about twice as fast on a CPU)
+            and each such bound is lowered by a worst-case bound on its float32 rounding
+            error, so it stays a bound; the output bound itself is computed in float64.
 
     Returns:
         `(lb, ub)` shaped like `module(x)`; differentiable w.r.t. the module's parameters.
@@ -164,6 +175,8 @@ def compute_bounds(
         alpha_lr=float(alpha_lr),
         alpha_lr_decay=float(alpha_lr_decay),
         fast_path=bool(fast_path),
+        chain_strategy=_chain_strategy(chain_strategy),
+        row_precision=_row_precision(row_precision, lows[0].device),
     )
     device = lows[0].device
     for p in list(module.parameters()) + list(module.buffers()):
@@ -177,6 +190,23 @@ def compute_bounds(
             highs = tuple(t.clone() for t in highs)
             return _run(module, lows, highs, settings, max_batch, smooth_s_shaped)
     return _run(module, lows, highs, settings, max_batch, smooth_s_shaped)
+
+
+def _chain_strategy(value: str) -> str:
+    if value not in STRATEGIES:
+        raise BoundsError(f"chain_strategy must be one of {', '.join(STRATEGIES)}, got {value!r}")
+    return value
+
+
+def _row_precision(value: str, device: torch.device) -> str:
+    if value not in ("same", "float32"):
+        raise BoundsError(f"row_precision must be 'same' or 'float32', got {value!r}")
+    if value == "float32" and device.type == "cuda" and torch.backends.cuda.matmul.allow_tf32:
+        raise BoundsError(
+            "row_precision='float32' assumes IEEE float32 products; TF32 matmuls are enabled "
+            "(torch.backends.cuda.matmul.allow_tf32), so its rounding budget would not hold"
+        )
+    return value
 
 
 def _run(module, lows, highs, settings, max_batch, smooth) -> tuple[Tensor, Tensor]:

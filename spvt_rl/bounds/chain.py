@@ -30,6 +30,19 @@ from spvt_rl.bounds.ops.base import AffineOp, ConstantOp, InputOp, Op, flat_sum
 from spvt_rl.bounds.ops.linear import DenseOp, ScaleOp
 from spvt_rl.bounds.ops.structure import ConcatOp, ReshapeOp
 
+STRATEGIES = ("auto", "variables", "layers")
+U32 = 2.0**-24  # unit roundoff of float32
+
+
+def _gamma(n: int) -> float:
+    """An upper bound on gamma_n = n u / (1 - n u) for float32, with a few spare operations."""
+    return (n + 4) * U32 * 1.01
+
+
+#: relative cost of a layer-wise step (one GEMM with shared weights) per multiply-add,
+#: against the per-sample batched products of the variable form
+LAYERWISE_COST = 0.6
+
 
 @dataclass
 class Chain:
@@ -133,7 +146,7 @@ class _Unstable:
 
     start: int  # row of these variables in the coefficient layout [1 + x + earlier vars]
     count: int
-    PT: Tensor  # [Bx, start, m]: their h = P v + q as columns (row 0 = q)
+    PT: Tensor | None  # [Bx, start, m]: their h = P v + q as columns (row 0 = q); built lazily
     rel: Tensor  # [Bx, 4, m] relaxation at the unstable neurons (0 on padding slots): upper
     # slope, lower minus upper slope, upper intercept, lower minus upper intercept
 
@@ -146,7 +159,19 @@ class ChainPath:
     Relaxing the top layer's variables keeps a contiguous prefix of rows, updated in place.
     """
 
-    def __init__(self, prop, chain: Chain, group_size: int | None = None) -> None:
+    def __init__(
+        self,
+        prop,
+        chain: Chain,
+        group_size: int | None = None,
+        strategy: str = "auto",
+        row_precision: str = "same",
+    ) -> None:
+        if row_precision not in ("same", "float32"):
+            raise ValueError(f"row_precision must be 'same' or 'float32', got {row_precision!r}")
+        if strategy not in STRATEGIES:
+            raise ValueError(f"chain strategy must be one of {STRATEGIES}, got {strategy!r}")
+        self.strategy = strategy
         self.prop = prop
         self.chain = chain
         self.ops = prop.ops
@@ -160,6 +185,10 @@ class ChainPath:
         self.sigma: dict[int, Tensor] = {}  # stable slope per neuron (0 for unstable)
         self.index: dict[int, tuple[Tensor, Tensor]] = {}  # unstable neuron ids, valid mask
         self.counts: dict[int, Tensor] = {}  # unstable neurons per sample
+        self.full_rel: dict[int, tuple[Tensor, Tensor, Tensor, Tensor]] = {}
+        # float32 rows of a float64 pass: products in float32, minus their rounding budget
+        self.low = row_precision == "float32" and self.x_lo.dtype == torch.float64
+        self.cache32: dict[tuple, object] = {}
         self.groups: list[Tensor] | None = None  # sample groups of the substitution
         self.group_depth = 0  # number of layers whose counts ordered the groups
         # small groups trim padding best; on a GPU, fewer and larger kernels are faster
@@ -182,7 +211,6 @@ class ChainPath:
         """Split layer k's neurons into stable (exact slope) and unstable (new variables)."""
         if k in self.unstable:
             return
-        PT = self.layer(k)
         act = self.ops[self.chain.acts[k]]
         lo, hi = self.prop.known[self.chain.dense[k]]
         rel = self.prop.relaxation(self.chain.acts[k])
@@ -205,29 +233,39 @@ class ChainPath:
             def g(t: Tensor) -> Tensor:
                 return torch.gather(t, 1, idx) * vmask
 
-            PT_u = _gather_cols(PT, idx)
             lw, lb, uw, ub = g(lw), g(lb), g(uw), g(ub)
         else:  # S-shaped: every neuron is a variable, in the same order for all samples
             m = n
             idx = torch.arange(n, device=lo.device)[None, :]
             vmask = torch.ones(1, n, dtype=lo.dtype, device=lo.device)
             sigma = torch.zeros_like(lo)
-            PT_u = PT
         self.sigma[k] = sigma
         self.index[k] = (idx, vmask)
         self.counts[k] = (
             counts if isinstance(act, ReLUOp) else torch.full_like(lo[:, 0], n, dtype=torch.long)
         )
         rel = torch.stack([uw, lw - uw, ub, lb - ub], 1)
-        self.unstable[k] = _Unstable(PT.shape[1], m, PT_u, rel)
+        prev = self.unstable.get(k - 1)
+        start = 1 + self.x_lo.shape[1] if k == 0 else prev.start + prev.count
+        self.unstable[k] = _Unstable(start, m, None, rel)
         if self.groups is not None:
             self._group_blocks(k)
+
+    def _unstable_PT(self, k: int) -> Tensor:
+        """[Bx, start, m] columns of P_k at layer k's unstable neurons (built on first use: the
+        layer-wise pass needs no P above its switch layer)."""
+        u = self.unstable[k]
+        if u.PT is None:
+            PT = self.layer(k)
+            relu = isinstance(self.ops[self.chain.acts[k]], ReLUOp)
+            u.PT = _gather_cols(PT, self.index[k][0]) if relu else PT
+        return u.PT
 
     def _next(self, k: int) -> Tensor:
         """Layer k from layer k-1: stable neurons substituted, unstable ones as variables."""
         dense = self.ops[self.chain.dense[k]]
         W, b = dense.weight, dense.bias
-        PT_prev = self.PT[k - 1]
+        PT_prev = self.layer(k - 1)
         sigma = self.sigma[k - 1]
         idx, vmask = self.index[k - 1]
         # stable part: P_prev[S]^T diag(sigma_S) W[:, S]^T, S = neurons with sigma != 0
@@ -270,19 +308,25 @@ class ChainPath:
         (valid rows first), so each group can stop at its own longest row list.
         """
         k = self.layer_of[node]
-        PT = self.layer(k)
         for j in range(k):
             self.finalize(j)
         batch, r = self.batch, idx.shape[1]
         blocks = 2 if sides == "both" else 1
         n_rows = valid.sum(1) if valid is not None else torch.full((batch,), r, device=idx.device)
-        out = torch.zeros(batch, blocks * r, dtype=PT.dtype, device=PT.device)
+        out = self.x_lo.new_zeros(batch, blocks * r)
         for gi, G in enumerate(self.group_list(k - 1, blocks * r)):
             rg = int(n_rows[G].max())
             if rg == 0:
                 continue
             cols = idx[G, :rg] if idx.shape[0] > 1 else idx[:, :rg]
+            switch = self._switch_layer(gi, k)
+            if switch is not None:
+                val = self._layerwise(G, gi, k, cols, sides, switch)
+                span = torch.arange(rg, device=G.device)
+                out[G[:, None], torch.cat([span, r + span]) if blocks == 2 else span] = val
+                continue
             keep = self.keep[gi][k]
+            PT = self.layer(k)
             block = PT[0][keep].unsqueeze(0) if PT.shape[0] == 1 else PT[G[:, None], keep]
             C = _gather_cols(block, torch.cat([cols] * blocks, 1))
             C = C.expand(G.numel(), -1, -1).contiguous() if C.shape[0] == 1 else C
@@ -290,7 +334,12 @@ class ChainPath:
                 C[..., rg:].neg_()
             elif sides == "upper":
                 C.neg_()
-            val = self._substitute(C, k - 1, gi)
+            if self.low:
+                # cast error of the coefficients: u |C|^T V, and |C|^T V starts the budget
+                S = torch.bmm(self._magnitudes(gi, k).unsqueeze(1), C.abs())[:, 0]
+                val = self._substitute32(C.float(), k - 1, gi, (S * U32 * 1.01).float(), S.float())
+            else:
+                val = self._substitute(C, k - 1, gi)
             span = torch.arange(rg, device=G.device)
             out[G[:, None], torch.cat([span, r + span]) if blocks == 2 else span] = val
         return out
@@ -304,13 +353,19 @@ class ChainPath:
         k = len(self.chain.dense) - 1
         for j in range(k + 1):
             self.finalize(j)
-        PT = self.layer(k)
         sigma = self.sigma[k]
         batch, n = sigma.shape
-        out = torch.zeros(batch, 2 * n, dtype=PT.dtype, device=PT.device)
+        out = self.x_lo.new_zeros(batch, 2 * n)
         idx, vmask = self.index[k]
         for gi, G in enumerate(self.group_list(k, 2 * n)):
+            if self.strategy != "variables":  # through the weights: no per-sample copies
+                eye = torch.eye(n, dtype=out.dtype, device=out.device)
+                lam = torch.cat([eye, -eye]).expand(G.numel(), -1, -1)
+                const = lam.new_zeros(lam.shape[:2])
+                out[G] = self._through_layers(G, gi, lam, const, k, 0)
+                continue
             # a_k = sigma * h_k for stable neurons and its own variable for unstable ones
+            PT = self.layer(k)
             P_g = _take(PT, G).index_select(1, self.keep[gi][k]) * sigma[G][:, None, :]
             g, w, mk = G.numel(), P_g.shape[1], self.m[gi][k]
             E = torch.zeros(g, w + mk, 2 * n, dtype=PT.dtype, device=PT.device)
@@ -342,6 +397,7 @@ class ChainPath:
             self.keep = [{0: base} for _ in self.groups]
             self.m = [{} for _ in self.groups]
             self.blocks = [{} for _ in self.groups]
+            self.cache32.clear()
             self.centre_radius = [
                 (
                     ((self.x_lo[G] + self.x_hi[G]) / 2).unsqueeze(1),
@@ -363,14 +419,298 @@ class ChainPath:
             self.keep[gi][k + 1] = torch.cat(
                 [keep, torch.arange(u.start, u.start + mk, device=keep.device)]
             )
+
+    def _block(self, gi: int, k: int) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """Group gi's trimmed copy of layer k's unstable data (built when first needed: the
+        layer-wise pass never needs the layers above its switch)."""
+        if k not in self.blocks[gi]:
+            u, G, mk = self.unstable[k], self.groups[gi], self.m[gi][k]
             rel = _take(u.rel, G)[..., :mk]  # [g, 4, m]: one gather for the four vectors
             self.blocks[gi][k] = (
-                _take_block(u.PT, G, keep, mk),
+                _take_block(self._unstable_PT(k), G, self.keep[gi][k], mk),
                 rel[:, 0].unsqueeze(-1),  # uw [g, m, 1]
                 rel[:, 1].unsqueeze(-1),  # dw
                 rel[:, 2:3],  # ub [g, 1, m]
                 rel[:, 3:4],  # db
             )
+        return self.blocks[gi][k]
+
+    def _switch_layer(self, gi: int, k: int) -> int | None:
+        """Where rows of dense layer k should leave the layer-wise pass for the variable form
+        (None: substitute in the variable form from the top).
+
+        The variable form relaxes layer i's m_i unstable variables against a prefix of s_i
+        rows (inputs and the unstable variables below i): cost m_i s_i per row. Layer-wise
+        steps cost N_i N_{i-1} per row (full widths, one GEMM with the shared weights) and
+        win once most neurons are unstable (wide state boxes); switching at layer j costs
+        N_j s_j to express h_j in the variable form. Same bound either way: only the order of
+        the (linear) products changes.
+        """
+        if self.strategy == "variables" or k == 0:
+            return None
+        widths = [self.ops[d].shape[0] for d in self.chain.dense]
+        m = [self.m[gi][i] for i in range(k)]
+        s = [self.keep[gi][i].numel() for i in range(k)]
+        below = [0] * (k + 1)  # below[j] = sum_{i<j} m_i s_i
+        for i in range(k):
+            below[i + 1] = below[i] + m[i] * s[i]
+        best, best_cost = None, below[k]
+        if self.strategy == "layers":
+            best_cost = float("inf")
+        upper = 0.0  # layer-wise steps from layer k-1 down to j+1
+        for j in range(k - 1, -1, -1):
+            cost = LAYERWISE_COST * upper + widths[j] * s[j] + below[j]
+            if cost < best_cost:
+                best, best_cost = j, cost
+            if j > 0:
+                upper += widths[j] * widths[j - 1]
+        return best
+
+    def _relaxation_terms(self, i: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """(uw, lw - uw, ub, lb - ub), each [B, 1, N_i], of layer i's activation at every
+        neuron (stable ones: their exact slope and no intercept)."""
+        if i not in self.full_rel:
+            rel = self.prop.relaxation(self.chain.acts[i])
+            uw, lw = rel.uw, rel.lw
+            ub = torch.zeros_like(uw) if rel.ub is None else rel.ub
+            lb = torch.zeros_like(lw) if rel.lb is None else rel.lb
+            self.full_rel[i] = (uw, lw - uw, ub, lb - ub)
+        return self.full_rel[i]
+
+    def _layerwise(
+        self, G: Tensor, gi: int, k: int, cols: Tensor, sides: str, switch: int
+    ) -> Tensor:
+        """Lower bounds [g, R] of rows of dense layer k for samples G: CROWN's layer-by-layer
+        substitution through the weights down to layer `switch`, then the variable form."""
+        if self.low:
+            return self._layerwise32(G, gi, k, cols, sides, switch)
+        dense = self.ops[self.chain.dense[k]]
+        signs = {"both": (1.0, -1.0), "lower": (1.0,), "upper": (-1.0,)}[sides]
+        rows = torch.cat([cols] * len(signs), 1)  # [g or 1, R]
+        sign = torch.cat(
+            [torch.full((cols.shape[1],), v, dtype=dense.weight.dtype, device=G.device)
+             for v in signs]
+        )  # fmt: skip
+        lam = dense.weight[rows] * sign[:, None]  # coefficients on a_{k-1}: [g|1, R, N]
+        lam = lam.expand(G.numel(), -1, -1)
+        if dense.bias is not None:
+            const = (dense.bias[rows] * sign).expand(G.numel(), -1)
+        else:
+            const = lam.new_zeros(lam.shape[:2])
+        return self._through_layers(G, gi, lam, const, k - 1, switch)
+
+    def _through_layers(
+        self, G: Tensor, gi: int, lam: Tensor, const: Tensor, top: int, switch: int
+    ) -> Tensor:
+        """Lower bounds [g, R] of `lam . a_top + const` (lam [g, R, N_top]): relax layers top
+        .. switch one by one through the weights, then the variable form below `switch`."""
+        for i in range(top, switch - 1, -1):
+            uw, dw, ub, db = (t[G] for t in self._relaxation_terms(i))
+            rl = lam.clamp(min=0)
+            icpt = torch.bmm(lam, ub.transpose(1, 2)) + torch.bmm(rl, db.transpose(1, 2))
+            const = const + icpt[..., 0]
+            lam = lam * uw + rl * dw  # coefficients on h_i
+            if i > switch:
+                layer = self.ops[self.chain.dense[i]]
+                if layer.bias is not None:
+                    const = const + lam @ layer.bias
+                lam = lam @ layer.weight  # one GEMM for the whole group
+        block = _take_block(self.layer(switch), G, self.keep[gi][switch], lam.shape[-1])
+        C = torch.matmul(block, lam.transpose(1, 2))  # [g, s_j, R]
+        C = torch.cat([C[:, :1] + const.unsqueeze(1), C[:, 1:]], 1)
+        return self._substitute(C, switch - 1, gi)
+
+    # --- float32 rows with a rounding budget ---------------------------------------------------
+    # Every product below runs in float32 on float64 data. Standard floating-point error
+    # analysis bounds what each step can lose: a length-n dot product errs by at most
+    # gamma_n sum |a_i b_i| (gamma_n = n u / (1 - n u), u = 2^-24), whatever the summation
+    # order. E [g, R] accumulates those bounds as a bound on the change of the represented
+    # linear function over the box (coefficients times magnitude bounds V of the variables),
+    # S [g, R] bounds |C|^T V of the current coefficients; the row's bound is the float64
+    # concretisation minus E, so it stays a bound.
+
+    def _magnitudes(self, gi: int, k: int) -> Tensor:
+        """V [g, s_k]: bounds on |v| in group gi's layout of layer k's prefix (1 for the
+        constant row, the inputs, then each earlier layer's unstable activations)."""
+        key = ("V", gi, k)
+        if key not in self.cache32:
+            G = self.groups[gi]
+            if k == 0:
+                x = torch.maximum(self.x_lo[G].abs(), self.x_hi[G].abs())
+                V = torch.cat([torch.ones_like(x[:, :1]), x], 1)
+            else:
+                idx, vmask = self.index[k - 1]
+                mk = self.m[gi][k - 1]
+                a = self._activation_magnitude(k - 1)[G]
+                ids = _take(idx, G)[:, :mk].expand(G.numel(), -1)
+                a_u = torch.gather(a, 1, ids) * _take(vmask, G)[:, :mk]
+                V = torch.cat([self._magnitudes(gi, k - 1), a_u], 1)
+            self.cache32[key] = V
+        return self.cache32[key]
+
+    def _activation_magnitude(self, k: int) -> Tensor:
+        """[B, N_k] bounds on |act(h_k)| from the (sound) pre-activation bounds."""
+        key = ("A", k)
+        if key not in self.cache32:
+            lo, hi = self.prop.known[self.chain.dense[k]]
+            act = self.ops[self.chain.acts[k]]
+            self.cache32[key] = torch.maximum(act.fn(lo).abs(), act.fn(hi).abs())
+        return self.cache32[key]
+
+    def _blocks32(self, gi: int, k: int) -> tuple:
+        """Layer k's variable-form block for group gi in float32, with the budget vectors."""
+        key = ("B", gi, k)
+        if key not in self.cache32:
+            PT_u, uw, dw, ub, db = self._block(gi, k)
+            m = self.m[gi][k]
+            V = self._magnitudes(gi, k)
+            Pabs = PT_u.abs()
+            Ht = torch.matmul(V.unsqueeze(1), Pabs)  # [g, 1, m]: sum |terms| of h, >= |h|
+            auw, adw = uw.transpose(1, 2).abs(), dw.transpose(1, 2).abs()
+            T = _gamma(3) * (auw + adw) * Ht + _gamma(m + 3) * (ub.abs() + db.abs())
+            Y = _gamma(m + 2) * Ht  # GEMM with the float32 P (cast and products)
+            P, Q = T + auw * Y, adw * Y
+            ubx = torch.cat([_batched(ub, Ht), -P, -auw * Ht], 1)  # [g, 3, m]
+            dbx = torch.cat([_batched(db, Ht), 2 * P + Q, (2 * auw + adw) * Ht], 1)
+            self.cache32[key] = (
+                PT_u.float(), uw.float(), dw.float(), ubx.float(), dbx.float(), _gamma(m + 2)
+            )  # fmt: skip
+        return self.cache32[key]
+
+    def _substitute32(self, C: Tensor, top: int, gi: int, E: Tensor, S: Tensor) -> Tensor:
+        """`_substitute` in float32 with the rounding budget E (and |C|^T V bound S), [g, R]:
+        float64 lower bounds."""
+        for k in range(top, -1, -1):
+            PT_u, uw, dw, ubx, dbx, gk = self._blocks32(gi, k)
+            start, mk = self.keep[gi][k].numel(), self.m[gi][k]
+            coef = C[:, start : start + mk]
+            rc = coef.clamp(min=0)
+            new = coef * uw
+            new.addcmul_(rc, dw)
+            t = torch.bmm(_batched(ubx, coef), coef) + torch.bmm(_batched(dbx, rc), rc)
+            icpt = t[:, 0]
+            # relaxation lines, new and intercept; the GEMM on the prefix (|C_prefix|^T V <=
+            # S); the constant's addition
+            E = E + t[:, 1] + gk * S + 2 * U32 * (S + icpt.abs())
+            S = S + t[:, 2] + icpt.abs()
+            C = torch.baddbmm(C[:, :start], _batched(PT_u, new), new)
+            C[:, 0] += icpt
+        c, rad = self.centre_radius[gi]
+        X = C[:, 1:].double()
+        if X.shape[0] == 1:
+            val = c @ X[0] - rad @ X[0].abs()
+        else:
+            val = torch.bmm(c, X) - torch.bmm(rad, X.abs())
+        return C[:, 0].double() + val[:, 0] - 1.01 * E.double()
+
+    def _layerwise32(
+        self, G: Tensor, gi: int, k: int, cols: Tensor, sides: str, switch: int
+    ) -> Tensor:
+        """`_layerwise` in float32 with the rounding budget (see `_substitute32`)."""
+        dense = self.ops[self.chain.dense[k]]
+        signs = {"both": (1.0, -1.0), "lower": (1.0,), "upper": (-1.0,)}[sides]
+        rows = torch.cat([cols] * len(signs), 1)
+        sign = torch.cat(
+            [torch.full((cols.shape[1],), v, dtype=torch.float32, device=G.device)
+             for v in signs]
+        )  # fmt: skip
+        g = G.numel()
+        W32, Wmag = self._weight32(k)  # Wmag [B, N_k]: |W_k| A_{k-1} + |b_k| (float32)
+        lam = (W32[rows] * sign[:, None]).expand(g, -1, -1)
+        # the rows' cast to float32: u (|W_k| A_{k-1} + |b_k|) at each row
+        E = torch.gather(Wmag[G], 1, rows.expand(g, -1)) * (U32 * 1.01)
+        if dense.bias is not None:
+            const = (dense.bias.float()[rows] * sign).expand(g, -1)
+        else:
+            const = torch.zeros_like(E)
+        block, V, vl_s, vr_s = self._switch32(gi, switch)
+        for i in range(k - 1, switch - 1, -1):
+            uw, dw = (t[G] for t in self._relaxation32(i))
+            if i > switch:
+                vl, vr = (t[G] for t in self._budget_vectors(i))
+            else:
+                vl, vr = vl_s, vr_s
+            rl = lam.clamp(min=0)
+            t = torch.bmm(lam, vl) + torch.bmm(rl, vr)
+            icpt = t[..., 0]
+            const = const + icpt
+            E = E + t[..., 1] + 2 * U32 * (const.abs() + icpt.abs())
+            new = lam * uw
+            new.addcmul_(rl, dw)
+            lam = new
+            if i > switch:
+                layer = self.ops[self.chain.dense[i]]
+                W32_i, _ = self._weight32(i)
+                if layer.bias is not None:
+                    bt = lam @ layer.bias.float()
+                    const = const + bt
+                    E = E + 2 * U32 * (const.abs() + bt.abs())
+                lam = lam @ W32_i
+        C = torch.matmul(block, lam.transpose(1, 2))  # [g, s_j, R]
+        C[:, 0] += const
+        E = E + 2 * U32 * (C[:, 0].abs() + const.abs())
+        S = torch.bmm(V.unsqueeze(1), C.abs())[:, 0] * 1.01
+        return self._substitute32(C, switch - 1, gi, E, S)
+
+    def _relaxation32(self, i: int) -> tuple[Tensor, Tensor]:
+        """(uw, lw - uw) of layer i in float32, [B, 1, N_i]."""
+        key = ("R", i)
+        if key not in self.cache32:
+            uw, dw, _, _ = self._relaxation_terms(i)
+            self.cache32[key] = (uw.float(), dw.float())
+        return self.cache32[key]
+
+    def _vectors(self, i: int, Y: Tensor, G: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Per neuron of layer i: the intercept and budget columns ([.., N_i, 2] float32) for
+        a layer-wise step whose next product errs by at most Y per unit coefficient (Y for
+        the whole batch, or for the samples G)."""
+        uw, dw, ub, db = (t[:, 0] for t in self._relaxation_terms(i))
+        lo, hi = self.prop.known[self.chain.dense[i]]
+        H = torch.maximum(lo.abs(), hi.abs())
+        n = uw.shape[1]
+        auw, adw = uw.abs(), dw.abs()
+        T = _gamma(3) * (auw + adw) * H + _gamma(n + 3) * (ub.abs() + db.abs())
+        if G is not None:  # a group's switch layer
+            T, auw, adw, ub, db = (t[G] for t in (T, auw, adw, ub, db))
+        P, Q = T + auw * Y, adw * Y
+        vl = torch.stack([ub, -P], -1).float()
+        vr = torch.stack([db, 2 * P + Q], -1).float()
+        return vl, vr
+
+    def _budget_vectors(self, i: int) -> tuple[Tensor, Tensor]:
+        """`_vectors` of layer i when the next step is the product with W_i (whole batch)."""
+        key = ("L", i)
+        if key not in self.cache32:
+            _, Wmag = self._weight32(i)
+            n = self.ops[self.chain.dense[i]].shape[0]
+            self.cache32[key] = self._vectors(i, _gamma(n + 2) * Wmag.double())
+        return self.cache32[key]
+
+    def _switch32(self, gi: int, j: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Group gi's layer-j block of P in float32, its V (float32) and the budget vectors
+        of the step into the variable form at layer j."""
+        key = ("S", gi, j)
+        if key not in self.cache32:
+            G = self.groups[gi]
+            n = self.ops[self.chain.dense[j]].shape[0]
+            block = _take_block(self.layer(j), G, self.keep[gi][j], n)
+            V = self._magnitudes(gi, j)
+            Ht = torch.matmul(V.unsqueeze(1), block.abs())[:, 0]  # [g, N_j]
+            vl, vr = self._vectors(j, _gamma(n + 2) * Ht, G)
+            self.cache32[key] = (block.float(), V.float(), vl, vr)
+        return self.cache32[key]
+
+    def _weight32(self, i: int) -> tuple[Tensor, Tensor]:
+        """W_i in float32 and [B, N_i] bounds |W_i| A_{i-1} + |b_i| on the sums of |terms| of
+        h_i (float32)."""
+        key = ("W", i)
+        if key not in self.cache32:
+            layer = self.ops[self.chain.dense[i]]
+            mag = self._activation_magnitude(i - 1) @ layer.weight.abs().T
+            if layer.bias is not None:
+                mag = mag + layer.bias.abs()
+            self.cache32[key] = (layer.weight.float(), mag.float())
+        return self.cache32[key]
 
     def _substitute(self, C: Tensor, top: int, gi: int) -> Tensor:
         """Relax the unstable variables of layers top..0 into the inputs, then concretise.
@@ -380,7 +720,7 @@ class ChainPath:
         Works on sample group gi, with every layer's variables trimmed to the group.
         """
         for k in range(top, -1, -1):
-            PT_u, uw, dw, ub, db = self.blocks[gi][k]
+            PT_u, uw, dw, ub, db = self._block(gi, k)
             start, mk = self.keep[gi][k].numel(), self.m[gi][k]
             coef = C[:, start : start + mk]
             rc = coef.clamp(min=0)

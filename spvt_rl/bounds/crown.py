@@ -47,6 +47,8 @@ class Settings:
     alpha_lr: float = 0.5
     alpha_lr_decay: float = 0.98
     fast_path: bool = True
+    chain_strategy: str = "auto"
+    row_precision: str = "same"
 
 
 class Propagator:
@@ -63,7 +65,13 @@ class Propagator:
         self._ancestors: dict[int, list[int]] = {}
         self.stats: dict[str, int] = {"rows": 0}
         chain = find_chain(graph) if settings.fast_path else None
-        self.chain = ChainPath(self, chain) if chain is not None else None
+        self.chain = (
+            ChainPath(
+                self, chain, strategy=settings.chain_strategy, row_precision=settings.row_precision
+            )
+            if chain is not None
+            else None
+        )
 
     # --- forward walk ------------------------------------------------------------------------
     def run(self) -> Interval:

@@ -16,9 +16,10 @@ CHAINS = ("relu_mlp", "leaky_mlp", "tanh_mlp", "sigmoid_mlp", "batchnorm_mlp", "
 
 
 @pytest.mark.parametrize("family", CHAINS)
+@pytest.mark.parametrize("strategy", ("auto", "variables", "layers"))
 @settings(max_examples=6, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1))
-def test_fast_path_equals_generic_pass(family, seed):
+def test_fast_path_equals_generic_pass(family, strategy, seed):
     gen = torch.Generator().manual_seed(seed)
     net, shapes = build(family, gen)
     lows, highs = random_boxes(shapes, 7, gen, max_radius=1.5)
@@ -27,7 +28,7 @@ def test_fast_path_equals_generic_pass(family, seed):
     for method in ("crown", "crown-ibp"):
         for intersect, tight in ((True, False), (False, False), (True, True)):
             kw = dict(intersect=intersect, intersect_intermediate=tight, max_batch=5)
-            fast = compute_bounds(net, lo, hi, method, **kw)
+            fast = compute_bounds(net, lo, hi, method, chain_strategy=strategy, **kw)
             slow = compute_bounds(net, lo, hi, method, fast_path=False, **kw)
             assert torch.allclose(fast[0], slow[0], atol=1e-11, rtol=0)
             assert torch.allclose(fast[1], slow[1], atol=1e-11, rtol=0)
