@@ -97,6 +97,7 @@ verify:
     step_size: 0.25        # per step, as a fraction of the latent bound
     pgd_fraction: 0.25     # refine only this share of states: those closest to failing
     search_dtype: float32  # witnesses are replayed in verify.dtype before they count
+    chunk_size: 1000       # initial states per search batch (bigger batches run faster)
 # ---- perception generator (python -m spvt_rl.fit_generator): the cGAN recipe of the paper --------
 gan:
   epochs: 100              # paper: 100

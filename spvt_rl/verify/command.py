@@ -281,6 +281,7 @@ def run_spv(
     fopts = dict(falsify_options or {})
     do_falsify = bool(fopts.pop("enabled", True))
     search_dtype = fopts.pop("search_dtype", "float32")
+    falsify_chunk = int(fopts.pop("chunk_size", None) or chunk_size)
     if isinstance(search_dtype, str):
         search_dtype = resolve_dtype(search_dtype)
     gen = _prepare(generator, dtype, device)
@@ -298,7 +299,7 @@ def run_spv(
         if do_falsify:
             t1, c1 = time.perf_counter(), time.process_time()
             first_unsafe = falsify_controller(
-                gen, ctrl, task, states, K, chunk_size=chunk_size, seed=seed, progress=progress,
+                gen, ctrl, task, states, K, chunk_size=falsify_chunk, seed=seed, progress=progress,
                 desc=f"falsify {name}", search_dtype=search_dtype, **fopts,
             )  # fmt: skip
             seconds["falsify"] = time.perf_counter() - t1

@@ -135,15 +135,20 @@ def falsify(
     best_margin = torch.full((batch,), float("inf"), dtype=search_dtype, device=device)
     hits: list[tuple[Tensor, Tensor]] = []  # (state rows, their latents): unsafe in the search
     every = torch.arange(batch, device=device)
+    n_samples = max(int(samples), 1)
+    candidates = _candidate_latents(task, K, batch, n_samples, gen, search_dtype, device)
     with torch.no_grad():
-        for z in _candidate_latents(
-            task, K, batch, max(int(samples), 1), gen, search_dtype, device
-        ):
-            first, margins = rollout(g_search, c_search, task, s_search, z)
-            _remember(hits, every, z, first)
-            margin = search_objective(margins)
-            better = margin < best_margin
-            best_margin = torch.where(better, margin, best_margin)
+        # all sampled sequences in one batched rollout (sample-major: row j * batch + i)
+        z_all = candidates.permute(1, 0, 2, 3).reshape(K, n_samples * batch, -1)
+        first, margins = rollout(
+            g_search, c_search, task, s_search.repeat(n_samples, 1), z_all
+        )  # fmt: skip
+        first = first.reshape(n_samples, batch)
+        objective = search_objective(margins).reshape(n_samples, batch)
+        for j, z in enumerate(candidates):
+            _remember(hits, every, z, first[j])
+            better = objective[j] < best_margin
+            best_margin = torch.where(better, objective[j], best_margin)
             best_z[:, better] = z[:, better]
 
     # Gradient refinement of the worst sequences: the `pgd_fraction` of states closest to failing.
