@@ -43,8 +43,9 @@ def test_float32_rows_are_lower_than_float64_rows_with_the_same_relaxations(fami
     chain = find_chain(graph)
     for node in chain.dense[1:]:
         idx = torch.arange(prop.ops[node].shape[0])[None, :]
-        ref = ChainPath(prop, chain, strategy=strategy).rows(node, idx)
-        low = ChainPath(prop, chain, strategy=strategy, row_precision="float32").rows(node, idx)
+        with torch.no_grad():
+            ref = ChainPath(prop, chain, strategy=strategy).rows(node, idx)
+            low = ChainPath(prop, chain, strategy=strategy, row_precision="float32").rows(node, idx)
         assert low.dtype == torch.float64
         assert bool((low <= ref).all()), float((low - ref).max())
         assert float((ref - low).max()) < 1e-3 * (1 + float(ref.abs().max()))
@@ -55,8 +56,9 @@ def test_float32_rows_are_lower_than_float64_rows_with_the_same_relaxations(fami
 @given(seed=st.integers(0, 2**31 - 1))
 def test_float32_rows_end_to_end_close_to_float64_and_contain_samples(family, seed):
     net, lo, hi = _boxes(family, seed)
-    lb64, ub64 = compute_bounds(net, lo, hi, "crown", intersect=False)
-    lb32, ub32 = compute_bounds(net, lo, hi, "crown", intersect=False, row_precision="float32")
+    with torch.no_grad():
+        lb64, ub64 = compute_bounds(net, lo, hi, "crown", intersect=False)
+        lb32, ub32 = compute_bounds(net, lo, hi, "crown", intersect=False, row_precision="float32")
     assert lb32.dtype == torch.float64
     width = (ub64 - lb64).clamp(min=1e-6)
     # a rounding budget, not a different method (relaxations move only by the budget)
