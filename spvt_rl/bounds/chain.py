@@ -485,12 +485,7 @@ class ChainPath:
         if self.low:
             return self._layerwise32(G, gi, k, cols, sides, switch)
         dense = self.ops[self.chain.dense[k]]
-        signs = {"both": (1.0, -1.0), "lower": (1.0,), "upper": (-1.0,)}[sides]
-        rows = torch.cat([cols] * len(signs), 1)  # [g or 1, R]
-        sign = torch.cat(
-            [torch.full((cols.shape[1],), v, dtype=dense.weight.dtype, device=G.device)
-             for v in signs]
-        )  # fmt: skip
+        rows, sign = _signed_rows(cols, sides, dense.weight.dtype)
         lam = dense.weight[rows] * sign[:, None]  # coefficients on a_{k-1}: [g|1, R, N]
         lam = lam.expand(G.numel(), -1, -1)
         if dense.bias is not None:
@@ -608,12 +603,7 @@ class ChainPath:
     ) -> Tensor:
         """`_layerwise` in float32 with the rounding budget (see `_substitute32`)."""
         dense = self.ops[self.chain.dense[k]]
-        signs = {"both": (1.0, -1.0), "lower": (1.0,), "upper": (-1.0,)}[sides]
-        rows = torch.cat([cols] * len(signs), 1)
-        sign = torch.cat(
-            [torch.full((cols.shape[1],), v, dtype=torch.float32, device=G.device)
-             for v in signs]
-        )  # fmt: skip
+        rows, sign = _signed_rows(cols, sides, torch.float32)
         g = G.numel()
         W32, Wmag = self._weight32(k)  # Wmag [B, N_k]: |W_k| A_{k-1} + |b_k| (float32)
         lam = (W32[rows] * sign[:, None]).expand(g, -1, -1)
@@ -738,6 +728,17 @@ class ChainPath:
         else:
             val = torch.bmm(c, X) - torch.bmm(rad, X.abs())
         return C[:, 0] + val[:, 0]
+
+
+def _signed_rows(cols: Tensor, sides: str, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+    """Neuron ids [g or 1, R] of the bounded rows and their signs [R] (+1: lower bound of
+    +e_i, -1: lower bound of -e_i, i.e. minus the upper bound), in the order rows() returns."""
+    signs = {"both": (1.0, -1.0), "lower": (1.0,), "upper": (-1.0,)}[sides]
+    rows = torch.cat([cols] * len(signs), 1)
+    sign = torch.cat(
+        [torch.full((cols.shape[1],), v, dtype=dtype, device=cols.device) for v in signs]
+    )
+    return rows, sign
 
 
 def _take_block(t: Tensor, G: Tensor, rows: Tensor, cols: int) -> Tensor:
