@@ -10,6 +10,11 @@
 4. Write `controller.pt`, `training.json`, then `spvt_rl.verify.run_spv` on {anchor, spvt} with the
    configured verifier (`bounds` group, `verify.*`): spv_steps.csv, spv_curve.csv,
    spv_curve.png, summary.md; and `results.json` (lower bounds, imitation error, reward).
+
+Every run also writes its SPV states (`spv_states.pt`, task units). A run stopped early
+(`train.stop_after`) writes `controller_at_stop.pt` instead of `controller.pt`, so that
+`python -m spvt_rl.verify verify.initial_states=<run>/spv_states.pt` can check the controller of
+the stopped run on the same held-out states.
 """
 
 from __future__ import annotations
@@ -37,6 +42,8 @@ from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.curriculum import Curriculum
 
 CONTROLLER_FILE = "controller.pt"
+STOPPED_CONTROLLER_FILE = "controller_at_stop.pt"
+SPV_STATES_FILE = "spv_states.pt"
 CHECKPOINT_FILE = "checkpoint.pt"
 RESULTS_FILE = "results.json"
 TRAINING_FILE = "training.json"
@@ -194,6 +201,17 @@ def generator_reward(
 
 
 # ---- training --------------------------------------------------------------------------------------
+def save_controller(
+    path: Path, controller: nn.Module, task: Task, anchor: nn.Module, cfg: DictConfig
+) -> Path:
+    """The controller with its architecture (a bare state dict when none is known)."""
+    arch = controller_arch(task, anchor, cfg)
+    if arch is not None:
+        return save_checkpoint(path, controller, arch, task=task.name)
+    torch.save(controller.state_dict(), path)
+    return path
+
+
 def _merged(cfg: DictConfig) -> dict[str, Any]:
     values: dict[str, Any] = {}
     for section in ("trainer", "train", "loss"):
@@ -269,6 +287,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     generator, anchor = generator.to(device).eval(), anchor.to(device).eval()
     image_eps = resolve_image_eps(cfg.verify.get("image_eps", 0.0), task, generator)
     draw, spv_states, spv_source = split_initial_states(cfg, task)
+    torch.save(task.to_user_units(spv_states).cpu(), out_dir / SPV_STATES_FILE)
 
     ckpt = checkpoint_path(cfg, task, generator, anchor)
     logger = make_logger(cfg.logger, out_dir, "spvt")
@@ -286,15 +305,17 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     train_seconds = time.perf_counter() - t_train
     close_logger(logger)
     if not trainer.finished:
-        print(f"[spvt-rl] train: stopped at epoch {trainer.epoch}; resume with train.resume=true")
-        return {"stopped_at": trainer.epoch, "checkpoint": str(ckpt)}
+        path = save_controller(out_dir / STOPPED_CONTROLLER_FILE, controller, task, anchor, cfg)
+        print(
+            f"[spvt-rl] train: stopped at epoch {trainer.epoch}; resume with train.resume=true, "
+            f"or verify this controller on the run's SPV states: python -m spvt_rl.verify "
+            f"task={task.name} verify.initial_states={out_dir / SPV_STATES_FILE} "
+            f"'verify.controllers=[anchor,spvt:{path}]'"
+        )
+        return {"stopped_at": trainer.epoch, "checkpoint": str(ckpt), "controller": str(path)}
 
-    arch = controller_arch(task, anchor, cfg)
     history = trainer.history
-    if arch is not None:
-        save_checkpoint(out_dir / CONTROLLER_FILE, controller, arch, task=task.name)
-    else:
-        torch.save(controller.state_dict(), out_dir / CONTROLLER_FILE)
+    save_controller(out_dir / CONTROLLER_FILE, controller, task, anchor, cfg)
     (out_dir / TRAINING_FILE).write_text(
         json.dumps({"history": history, "checkpoint": str(ckpt)}, indent=1, default=float)
     )

@@ -37,8 +37,18 @@ def test_train_command_writes_the_comparison(carla_reference_dir, spvt_home, tmp
     out = tmp_path / "run"
     results = run(_cfg(carla_reference_dir, "verify.n=16", "verify.k_max=5"), out)
     for name in ("spv_steps.csv", "spv_curve.csv", "spv_curve.png", "summary.md",
-                 "controller.pt", "results.json", "training.json"):  # fmt: skip
+                 "controller.pt", "results.json", "training.json", "spv_states.pt"):  # fmt: skip
         assert (out / name).is_file(), name
+    # spv_states.pt (task units) reloads through verify.initial_states to the states SPV used
+    from spvt_rl.tasks import make_task
+    from spvt_rl.verify.command import load_initial_states
+
+    cfg = _cfg(carla_reference_dir, "verify.n=16", "verify.k_max=5")
+    task = make_task(cfg.task)
+    spv = split_initial_states(cfg, task)[1]
+    reloaded = load_initial_states(out / "spv_states.pt", task)
+    assert reloaded.shape == spv.shape
+    assert torch.allclose(reloaded.double(), spv.double(), rtol=0, atol=1e-6)
     header = (out / "spv_steps.csv").read_text().splitlines()[0]
     assert header == "anchor,spvt"
     assert set(results["controllers"]) == {"anchor", "spvt"}

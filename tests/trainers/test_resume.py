@@ -32,6 +32,11 @@ def test_interrupted_then_resumed_run_matches_uninterrupted(
     stopped = run(_cfg(carla_reference_dir, "train.stop_after=1"), tmp_path / "killed")
     assert stopped["stopped_at"] == 1
     assert not (tmp_path / "killed" / "controller.pt").exists()
+    # the stopped run's controller is the checkpoint's, ready for verify on the run's states
+    at_stop = load_checkpoint(tmp_path / "killed" / "controller_at_stop.pt")["state_dict"]
+    trainer = torch.load(stopped["checkpoint"], weights_only=True)["trainer"]["controller"]
+    assert at_stop.keys() == trainer.keys()
+    assert all(torch.equal(at_stop[k], trainer[k]) for k in at_stop)
     run(_cfg(carla_reference_dir, "train.resume=true"), tmp_path / "resumed")
 
     a = load_checkpoint(tmp_path / "straight" / "controller.pt")["state_dict"]
