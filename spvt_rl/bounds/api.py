@@ -8,7 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from spvt_rl.bounds.chain import STRATEGIES, find_chain
-from spvt_rl.bounds.crown import Propagator, Settings
+from spvt_rl.bounds.crown import InputRows, Propagator, Settings
 from spvt_rl.bounds.errors import BoundsError
 from spvt_rl.bounds.graph import build_graph
 
@@ -97,7 +97,8 @@ def compute_bounds(
     fast_path: bool = True,
     chain_strategy: str = "auto",
     row_precision: str = "same",
-) -> tuple[Tensor, Tensor]:
+    input_rows: InputRows | None = None,
+) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor, Tensor]:
     """Elementwise bounds on `module(x)` for every `x` in the per-sample boxes.
 
     Args:
@@ -142,8 +143,15 @@ def compute_bounds(
             and each such bound is lowered by a worst-case bound on its float32 rounding
             error, so it stays a bound; the output bound itself is computed in float64.
 
+        input_rows: also bound the rows y_r = f(x)[index_r] + sum_k <W_k[r], x_k> of an
+            `InputRows` spec, in the same pass (CROWN keeps the terms' linear dependence on
+            the inputs until the box is concretised: a relational bound, e.g. a state plus
+            the control it receives). Then four tensors are returned: lb, ub, row_lb, row_ub
+            ([B, R] each).
+
     Returns:
-        `(lb, ub)` shaped like `module(x)`; differentiable w.r.t. the module's parameters.
+        `(lb, ub)` shaped like `module(x)` (plus `(row_lb, row_ub)` with `input_rows`);
+        differentiable w.r.t. the module's parameters.
     """
     if not isinstance(module, nn.Module):
         raise BoundsError(f"module must be an nn.Module, got {type(module).__name__}")
@@ -188,8 +196,8 @@ def compute_bounds(
         with torch.inference_mode(False):
             lows = tuple(t.clone() for t in lows)
             highs = tuple(t.clone() for t in highs)
-            return _run(module, lows, highs, settings, max_batch, smooth_s_shaped)
-    return _run(module, lows, highs, settings, max_batch, smooth_s_shaped)
+            return _run(module, lows, highs, settings, max_batch, smooth_s_shaped, input_rows)
+    return _run(module, lows, highs, settings, max_batch, smooth_s_shaped, input_rows)
 
 
 def _chain_strategy(value: str) -> str:
@@ -209,7 +217,29 @@ def _row_precision(value: str, device: torch.device) -> str:
     return value
 
 
-def _run(module, lows, highs, settings, max_batch, smooth) -> tuple[Tensor, Tensor]:
+def _check_input_rows(rows: InputRows, lows: tuple[Tensor, ...], n_out: int) -> None:
+    if not isinstance(rows, InputRows):
+        raise BoundsError(f"input_rows must be an InputRows, got {type(rows).__name__}")
+    index = rows.index
+    if index.ndim != 1 or index.dtype != torch.long or index.numel() == 0:
+        raise BoundsError("input_rows.index must be a non-empty 1-D long tensor")
+    if int(index.min()) < 0 or int(index.max()) >= n_out:
+        raise BoundsError(f"input_rows.index must lie in [0, {n_out}) (the module's outputs)")
+    if len(rows.weights) != len(lows):
+        raise BoundsError(
+            f"input_rows has {len(rows.weights)} weight entries for {len(lows)} inputs"
+        )
+    for k, (W, lo) in enumerate(zip(rows.weights, lows)):
+        want = (index.numel(), *lo.shape[1:])
+        if W is not None and tuple(W.shape) != want:
+            raise BoundsError(
+                f"input_rows.weights[{k}] must have shape {want}, got {tuple(W.shape)}"
+            )
+        if W is not None and not torch.isfinite(W).all():
+            raise BoundsError(f"input_rows.weights[{k}] contains NaN or infinite values")
+
+
+def _run(module, lows, highs, settings, max_batch, smooth, input_rows=None) -> tuple:
     centres = [(lo + hi) / 2 for lo, hi in zip(lows, highs)]
     graph = build_graph(module, centres, lows[0].dtype, smooth)
     batch = lows[0].shape[0]
@@ -220,12 +250,26 @@ def _run(module, lows, highs, settings, max_batch, smooth) -> tuple[Tensor, Tens
         step = min(batch, AUTO_CHAIN_BATCH) if chain else batch
     else:
         step = int(max_batch)
-    out_lo, out_hi = [], []
+    if input_rows is not None:
+        _check_input_rows(input_rows, lows, _numel(graph.ops[graph.output].shape))
+    out_lo, out_hi, row_lo, row_hi = [], [], [], []
     for k in range(0, batch, step):
         boxes = [(lo[k : k + step], hi[k : k + step]) for lo, hi in zip(lows, highs)]
-        lo, hi = Propagator(graph, boxes, settings).run()
+        propagator = Propagator(graph, boxes, settings, input_rows)
+        lo, hi = propagator.run()
         out_lo.append(lo)
         out_hi.append(hi)
-    if len(out_lo) == 1:
-        return out_lo[0], out_hi[0]
-    return torch.cat(out_lo), torch.cat(out_hi)
+        if input_rows is not None:
+            row_lo.append(propagator.extra[0])
+            row_hi.append(propagator.extra[1])
+    result = (torch.cat(out_lo), torch.cat(out_hi)) if len(out_lo) > 1 else (out_lo[0], out_hi[0])
+    if input_rows is None:
+        return result
+    return (*result, torch.cat(row_lo), torch.cat(row_hi))
+
+
+def _numel(shape: tuple[int, ...]) -> int:
+    n = 1
+    for d in shape:
+        n *= d
+    return n

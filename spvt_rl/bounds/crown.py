@@ -51,11 +51,28 @@ class Settings:
     row_precision: str = "same"
 
 
+@dataclass(frozen=True)
+class InputRows:
+    """Extra output rows y_r = f(x)[index[r]] + sum_k <weights[k][r], x_k>: `index` [R] (flat
+    output indices), `weights` one [R, *shape_k] tensor (or None) per input."""
+
+    index: Tensor
+    weights: tuple[Tensor | None, ...]
+
+
 class Propagator:
     """Bounds for one batch of input boxes."""
 
-    def __init__(self, graph: BoundGraph, boxes: list[Interval], settings: Settings) -> None:
+    def __init__(
+        self,
+        graph: BoundGraph,
+        boxes: list[Interval],
+        settings: Settings,
+        input_rows: InputRows | None = None,
+    ) -> None:
         self.graph = graph
+        self.input_rows = input_rows
+        self.extra: Interval | None = None
         self.ops = graph.ops
         self.boxes = boxes
         self.settings = settings
@@ -118,7 +135,37 @@ class Propagator:
                 lo, hi = c_lo, c_hi
         if s.intersect:
             lo, hi = self.clip_natural(out, lo, hi)
+        if self.input_rows is not None:
+            self.extra = self.input_row_bounds(out, lo, hi)
         return lo, hi
+
+    def input_row_bounds(self, out: int, lo: Tensor, hi: Tensor) -> Interval:
+        """Bounds on the rows y_r = f(x)[index_r] + sum_k <W_k[r], x_k> (`InputRows`).
+
+        CROWN bounds them in one backward pass that carries the input terms along, so the
+        linear dependence of f on the inputs and the added terms cancel before the box is
+        concretised (tighter than adding two boxes). The result is intersected with that
+        plain sum of boxes, which is also all that the ibp method gives.
+        """
+        spec = self.input_rows
+        idx = spec.index.to(lo.device)
+        flat_lo, flat_hi = lo.flatten(1)[:, idx], hi.flatten(1)[:, idx]
+        ibp_lo, ibp_hi = flat_lo, flat_hi
+        for k, W in enumerate(spec.weights):
+            if W is not None:
+                W = W.to(lo.dtype)[None]
+                ibp_lo = ibp_lo + concretize(W, *self.boxes[k])
+                ibp_hi = ibp_hi - concretize(-W, *self.boxes[k])
+        if self.settings.final == "ibp":
+            return ibp_lo, ibp_hi
+        seeds = {}
+        for k, W in enumerate(spec.weights):
+            if W is not None:
+                W = W.to(lo.dtype)
+                seeds[k] = torch.cat([W, -W])[None]
+        val = self.backward(out, idx[None, :], input_seeds=seeds)
+        r = idx.numel()
+        return torch.maximum(val[:, :r], ibp_lo), torch.minimum(-val[:, r:], ibp_hi)
 
     def clip_natural(self, out: int, lo: Tensor, hi: Tensor) -> Interval:
         op = self.ops[out]
@@ -245,9 +292,20 @@ class Propagator:
             )
         return self._relax[n]
 
-    def backward(self, start: int, idx: Tensor, alphas=None, sides: str = "both") -> Tensor:
+    def backward(
+        self,
+        start: int,
+        idx: Tensor,
+        alphas=None,
+        sides: str = "both",
+        input_seeds: dict[int, Tensor] | None = None,
+    ) -> Tensor:
         """Lower bounds [B, 2R] of the rows (+e_idx, -e_idx) of node `start` ([B, R] of the
         +e rows for sides="lower", of the -e rows for sides="upper").
+
+        `input_seeds` maps an input position k to extra coefficients [1, 2R, *shape_k] on that
+        input, added to each row before concretisation (rows of f(x) + W x; signed like the
+        rows).
 
         `alphas` (alpha-CROWN) maps activation nodes to their per-row parameters and gives the
         (detached) known bounds to relax with; None uses the cached CROWN relaxations.
@@ -276,6 +334,11 @@ class Propagator:
             A0 = torch.zeros(idx2.shape[0], idx2.shape[1], n, dtype=dtype, device=device)
             A0.scatter_(2, idx2.unsqueeze(-1), sign[None, :, None].expand(idx2.shape[0], -1, 1))
             acc[start] = A0.reshape(idx2.shape[0], idx2.shape[1], *op.shape)
+        for node, A_seed in self._input_nodes(input_seeds).items():
+            if node in order or node in acc:
+                _accumulate(acc, node, A_seed)
+            else:  # the output does not read this input: its term is concretised alone
+                total = total + concretize(A_seed, *self.boxes[self.ops[node].index])
         for node in order:
             A = acc.pop(node, None)
             if A is None:
@@ -305,6 +368,13 @@ class Propagator:
         if isinstance(total, int):
             return torch.zeros(self.batch, idx2.shape[1], dtype=dtype, device=device)
         return total.expand(self.batch, idx2.shape[1])
+
+    def _input_nodes(self, seeds: dict[int, Tensor] | None) -> dict[int, Tensor]:
+        """Graph node of each seeded input position."""
+        if not seeds:
+            return {}
+        nodes = {op.index: i for i, op in enumerate(self.ops) if isinstance(op, InputOp)}
+        return {nodes[k]: A for k, A in seeds.items()}
 
     # --- output ------------------------------------------------------------------------------
     def final_bounds(self, out: int, n: int) -> Interval:
