@@ -64,6 +64,8 @@ loss:
   perf_target: expert      # imitation target: expert (task.expert_output) | anchor
   bound_options: {}        # extra compute_bounds options inside the loss
   skip_saturated: true     # no more bound passes once a sample's action box is [-1, 1] (speed)
+  coupled_step: true       # bicycle tasks: bound the heading update with the steering it gets
+                           # (false: the action box alone, the paper's recipe); see verify
 adaptive:
   enabled: true            # false: plain uniform batches from S_0 (the ablation without ATD)
   s0_size: 30000           # |S_0| (paper: 30,000 training states)
@@ -85,6 +87,9 @@ verify:
   initial_states: null     # .pt tensor [N, state_dim] in the task's user units (else sampled)
   controllers: []          # [anchor, name=path, path]; empty: the task's anchor
   image_eps: 0.0           # Assumption 1's L-inf epsilon: a number, or auto (assumption1.json)
+  coupled_step: true       # bicycle tasks: the bound pass also bounds a + psi / k, so the step
+                           # keeps the steering's correction of the heading (spvt_rl.tasks.coupling);
+                           # false: next box from the action box alone (the paper's recipe)
   dtype: float64           # verification arithmetic
   chunk_size: 250          # initial states per reach/falsify batch (caps memory)
   seed: ${seed}

@@ -348,6 +348,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
             chunk_size=int(cfg.verify.chunk_size), bound_options=bounds_cfg,
             falsify_options=to_container(cfg.verify.get("falsify")) or {},
             seed=int(cfg.verify.seed), progress=bool(cfg.verify.get("progress", True)),
+            coupled=bool(cfg.verify.get("coupled_step", True)),
             settings={
                 "initial states": spv_source,
                 "training": f"{cfg.trainer.kind}, {trainer.describe()}",

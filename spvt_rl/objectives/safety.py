@@ -35,7 +35,7 @@ from torchrl.objectives import LossModule
 
 from spvt_rl.models.closed_loop import PerceptionController
 from spvt_rl.tasks.base import Task
-from spvt_rl.verify.reach import action_bounds, normalise_method
+from spvt_rl.verify.reach import next_box, normalise_method, step_inputs
 
 
 def frozen_copy(module: nn.Module) -> nn.Module:
@@ -78,6 +78,8 @@ class SafetyLoss(LossModule):
         bound_options: extra keyword arguments for `compute_bounds`.
         skip_saturated: no more bound passes for a sample once its action box is [-1, 1]
             (speed; see `reach_bounds`).
+        coupled: step with the task's coupled step bounds where it has them (as
+            `spvt_rl.verify.reach.reach` does); False: the action box alone.
     """
 
     @dataclass
@@ -102,6 +104,7 @@ class SafetyLoss(LossModule):
         weight: float = 1.0,
         bound_options: Mapping[str, Any] | None = None,
         skip_saturated: bool = False,
+        coupled: bool = True,
     ) -> None:
         super().__init__()
         self.generator = frozen_copy(generator)
@@ -114,6 +117,7 @@ class SafetyLoss(LossModule):
         self.weight = float(weight)
         self.bound_options = dict(bound_options or {})
         self.skip_saturated = bool(skip_saturated)
+        self.coupled = bool(coupled)
         self.horizon = horizon
         # one persistent composition, so the bound engine traces it once (not every step)
         self._composed = (PerceptionController(self.generator, controller),)
@@ -163,35 +167,36 @@ class SafetyLoss(LossModule):
         for _ in range(self.horizon):
             live = (~saturated).nonzero(as_tuple=True)[0]
             if live.numel() == batch:
-                a_lo, a_hi = self.action_bounds(lo, hi)
+                a_lo, a_hi, y_lo, y_hi = self.step_inputs(lo, hi)
+                n_lo, n_hi = next_box(self.task, lo, hi, a_lo, a_hi, y_lo, y_hi)
             else:
+                # saturated samples take the whole action range and the plain interval step
                 a_lo, a_hi = -full, full
+                n_lo, n_hi = self.task.step_bounds(lo, hi, a_lo, a_hi)
                 if live.numel():
-                    l_lo, l_hi = self.action_bounds(lo[live], hi[live])
+                    l_lo, l_hi, y_lo, y_hi = self.step_inputs(lo[live], hi[live])
                     a_lo, a_hi = a_lo.index_copy(0, live, l_lo), a_hi.index_copy(0, live, l_hi)
+                    ln_lo, ln_hi = next_box(self.task, lo[live], hi[live], l_lo, l_hi, y_lo, y_hi)
+                    n_lo, n_hi = n_lo.index_copy(0, live, ln_lo), n_hi.index_copy(0, live, ln_hi)
             if self.skip_saturated:
                 tol = 1e-6
                 saturated = saturated | (
                     (a_lo.detach() <= -1 + tol) & (a_hi.detach() >= 1 - tol)
                 ).all(dim=1)
-            lo, hi = self.task.step_bounds(lo, hi, a_lo, a_hi)
+            lo, hi = n_lo, n_hi
             safe = safe & self.task.box_is_safe(lo, hi).detach()
             steps = steps + safe.long()
         return lo, hi, steps
 
     def action_bounds(self, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
         """Controller-output box over the latent box and the state box [lo, hi]."""
-        if self.image_eps > 0:  # two bound passes (generator, widened image, controller)
-            return action_bounds(
-                self.generator, self.controller, self.task, lo, hi, self.method,
-                self.image_eps, **self.bound_options,
-            )  # fmt: skip
-        from spvt_rl.bounds import compute_bounds
+        return self.step_inputs(lo, hi, coupled=False)[:2]
 
-        c_lo, c_hi = self.task.condition_bounds(lo, hi)
-        z_lo, z_hi = self.task.latent_box(lo.shape[0], device=lo.device, dtype=lo.dtype)
-        return compute_bounds(
-            self._composed[0], (z_lo, c_lo), (z_hi, c_hi), method=self.method,
+    def step_inputs(self, lo: Tensor, hi: Tensor, coupled: bool | None = None):
+        """Action box and coupling-row bounds (None when not coupled); see `reach.step_inputs`."""
+        return step_inputs(
+            self.generator, self.controller, self.task, lo, hi, self.method, self.image_eps,
+            coupled=self.coupled if coupled is None else coupled, module=self._composed[0],
             **self.bound_options,
         )  # fmt: skip
 

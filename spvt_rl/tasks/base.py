@@ -113,6 +113,19 @@ class Task(ABC):
         nlo, nhi = self.dynamics.step_bounds(lo[:, :n], hi[:, :n], u_lo, u_hi)
         return torch.cat([nlo, lo[:, n:]], dim=1), torch.cat([nhi, hi[:, n:]], dim=1)
 
+    def step_coupling(self) -> tuple[Tensor, Tensor] | None:
+        """Extra rows for a relational step bound (see `spvt_rl.tasks.coupling`):
+        (controller-output index [R], condition weights [R, condition_dim]) of the rows
+        a[index_r] + W_r . condition that `coupled_step_bounds` takes. None (the default): the
+        step uses the action box alone."""
+        return None
+
+    def coupled_step_bounds(
+        self, lo: Tensor, hi: Tensor, a_lo: Tensor, a_hi: Tensor, y_lo: Tensor, y_hi: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Sound next-state box from the action box and the bounds of the coupling rows."""
+        raise NotImplementedError(f"task {self.name!r} has no coupled step bounds")
+
     # ---- safety and reward -------------------------------------------------------------------
     @abstractmethod
     def is_safe(self, s: Tensor) -> Tensor:

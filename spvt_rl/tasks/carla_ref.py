@@ -26,6 +26,7 @@ from torch import Tensor, nn
 from spvt_rl.dynamics.bicycle import PathFollowingBicycle
 from spvt_rl.models import reference
 from spvt_rl.tasks.base import Task
+from spvt_rl.tasks.coupling import HeadingCoupledStep
 
 _NEEDED = (reference.GENERATOR_FILE, reference.CONTROLLER_FILE, reference.STATES_FILE)
 
@@ -43,7 +44,7 @@ def resolve_reference_dir(reference_dir: str | Path) -> Path:
     return path
 
 
-class CarlaReferenceTask(Task):
+class CarlaReferenceTask(HeadingCoupledStep, Task):
     """CARLA lane following with the authors' generator, anchor and initial states."""
 
     name = "carla_ref"

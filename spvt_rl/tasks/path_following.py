@@ -21,6 +21,7 @@ from torch import Tensor
 
 from spvt_rl.dynamics.bicycle import PathFollowingBicycle
 from spvt_rl.tasks.base import Task
+from spvt_rl.tasks.coupling import HeadingCoupledStep
 from spvt_rl.tasks.render import Camera
 
 
@@ -31,7 +32,7 @@ def _check_range(name: str, r: Sequence[float]) -> tuple[float, float]:
     return lo, hi
 
 
-class PathFollowingTask(Task):
+class PathFollowingTask(HeadingCoupledStep, Task):
     """A bicycle-model path-following task (subclasses add the camera and the context)."""
 
     context_names: tuple[str, ...] = ()

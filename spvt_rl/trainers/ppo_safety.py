@@ -69,6 +69,7 @@ class PPOSafetySettings:
     image_eps: float = 0.0
     reward_target: float = 0.9
     skip_saturated: bool = False
+    coupled_step: bool = True
     progress: bool = True
 
     @classmethod
@@ -134,7 +135,7 @@ class PPOSafetySPVT:
         self.safety = SafetyLoss(
             generator, self.controller, task, horizon=curriculum.k_at(0), bounds=s.bounds,
             image_eps=s.image_eps, weight=s.lambda_safety, bound_options=bound_options,
-            skip_saturated=s.skip_saturated,
+            skip_saturated=s.skip_saturated, coupled=s.coupled_step,
         )  # fmt: skip
         self.data_rng = torch.Generator().manual_seed(self.seed)
         self.ppo_rng = torch.Generator().manual_seed(self.seed + 1)

@@ -52,6 +52,7 @@ class SupervisedSettings:
     bounds: str = "crown-ibp"
     image_eps: float = 0.0
     skip_saturated: bool = False
+    coupled_step: bool = True
     progress: bool = True
 
     @classmethod
@@ -164,7 +165,7 @@ class SupervisedSPVT:
             generator, self.controller, task, horizon=curriculum.k_at(0),
             bounds=settings.bounds, image_eps=settings.image_eps,
             weight=settings.lambda_safety, bound_options=bound_options,
-            skip_saturated=settings.skip_saturated,
+            skip_saturated=settings.skip_saturated, coupled=settings.coupled_step,
         )  # fmt: skip
         self.perf_threshold = self._performance_threshold(adaptive, draw_states, anchor)
         self.data = adaptive.build(draw_states, self.data_rng, self.perf_threshold)

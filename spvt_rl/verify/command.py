@@ -206,6 +206,7 @@ def verify_controller(
     bound_options: Mapping[str, Any] | None = None,
     progress: bool = True,
     desc: str = "reach",
+    coupled: bool = True,
 ) -> np.ndarray:
     """Verified-step counts [N] for point initial states (models already in dtype/device)."""
     chunks = _chunks(states.shape[0], chunk_size)
@@ -215,7 +216,7 @@ def verify_controller(
             bar.set_postfix(chunk=f"{i + 1}/{len(chunks)}")
             s = states[sl]
             result = reach(
-                generator, controller, task, s, s, K, method, image_eps,
+                generator, controller, task, s, s, K, method, image_eps, coupled=coupled,
                 on_step=lambda _k: bar.update(1), **dict(bound_options or {}),
             )  # fmt: skip
             steps.append(result.verified_steps.cpu())
@@ -264,6 +265,7 @@ def run_spv(
     seed: int = 0,
     progress: bool = True,
     settings: Mapping[str, Any] | None = None,
+    coupled: bool = True,
 ) -> dict[str, ControllerSPV]:
     """SPV of every controller on the same SI initial states [N, state_dim]; writes
     spv_steps.csv, spv_curve.csv, spv_curve.png and summary.md into `out_dir` (when given).
@@ -293,6 +295,7 @@ def run_spv(
         steps = verify_controller(
             gen, ctrl, task, states, K, method, image_eps=image_eps, chunk_size=chunk_size,
             bound_options=bound_options, progress=progress, desc=f"reach {name}",
+            coupled=coupled,
         )  # fmt: skip
         seconds = {"reach": time.perf_counter() - t0, "reach CPU": time.process_time() - c0}
         first_unsafe = None
@@ -317,6 +320,7 @@ def run_spv(
             "bound method": method,
             "delta": delta,
             "image_eps (L-inf)": image_eps,
+            "step bounds": "coupled" if coupled and task.step_coupling() else "interval",
             "dtype": str(dtype).replace("torch.", ""),
             "device": str(device),
             "latent box": f"[-{task.latent_bound}, {task.latent_bound}]^{task.latent_dim}",
@@ -387,6 +391,7 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
         falsify_options=to_container(vcfg.get("falsify")) or {},
         seed=int(vcfg.seed),
         progress=bool(vcfg.get("progress", True)),
+        coupled=bool(vcfg.get("coupled_step", True)),
         settings={
             "initial states": source,
             "controllers": ", ".join(controllers),

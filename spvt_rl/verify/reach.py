@@ -8,7 +8,10 @@ For a batch of initial state boxes and k = 0..K-1:
    `image_eps > 0` (Assumption 1's epsilon, L-inf) two passes instead: the generator's image
    box, widened by eps and clipped to [-1, 1] (sound because true camera images lie in [-1, 1],
    the project's image convention), then the controller on that image box;
-3. next state box from `task.step_bounds` (sound interval dynamics);
+3. next state box from `task.step_bounds` (sound interval dynamics); with `coupled=True` and a
+   task that offers `step_coupling` (the bicycle tasks), the same bound pass also bounds rows
+   that tie the action to the state it acts on (a + psi / k), and `task.coupled_step_bounds`
+   uses them: the steering's correction of the heading is kept (`spvt_rl.tasks.coupling`);
 4. safety check `task.box_is_safe` (a box with any non-finite bound is unsafe).
 
 A sample whose box is found unsafe stops being propagated: its later boxes are *frozen* at the
@@ -97,13 +100,57 @@ def action_bounds(
     **bound_options: Any,
 ) -> tuple[Tensor, Tensor]:
     """Box on the controller output over z in the latent box and s in [s_lo, s_hi]."""
+    a_lo, a_hi, _, _ = step_inputs(
+        generator, controller, task, s_lo, s_hi, method, image_eps, coupled=False,
+        **bound_options,
+    )  # fmt: skip
+    return a_lo, a_hi
+
+
+def coupling_rows(task: Task, dtype: torch.dtype, device: torch.device):
+    """The task's `InputRows` for the (z, condition) composition, or None."""
+    spec = task.step_coupling()
+    if spec is None:
+        return None
+    from spvt_rl.bounds import InputRows
+
+    index, weights = spec
+    return InputRows(index.to(device), (None, weights.to(device=device, dtype=dtype)))
+
+
+def step_inputs(
+    generator: nn.Module,
+    controller: nn.Module,
+    task: Task,
+    s_lo: Tensor,
+    s_hi: Tensor,
+    method: str = "crown",
+    image_eps: float = 0.0,
+    *,
+    coupled: bool = True,
+    module: nn.Module | None = None,
+    **bound_options: Any,
+) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
+    """Action box (a_lo, a_hi) and, when `coupled` and the task offers them, the bounds of
+    its coupling rows (else None, None). One bound pass either way (two with image_eps > 0,
+    where the controller no longer sees the state and nothing is coupled). `module`: a
+    prebuilt `PerceptionController(generator, controller)` to reuse."""
     compute_bounds = _compute_bounds()
     method = normalise_method(method)
     c_lo, c_hi = task.condition_bounds(s_lo, s_hi)
     z_lo, z_hi = task.latent_box(s_lo.shape[0], device=s_lo.device, dtype=s_lo.dtype)
     if image_eps == 0:
-        module = PerceptionController(generator, controller)
-        return compute_bounds(module, (z_lo, c_lo), (z_hi, c_hi), method=method, **bound_options)
+        module = module if module is not None else PerceptionController(generator, controller)
+        rows = coupling_rows(task, s_lo.dtype, s_lo.device) if coupled else None
+        if rows is None:
+            a_lo, a_hi = compute_bounds(
+                module, (z_lo, c_lo), (z_hi, c_hi), method=method, **bound_options
+            )
+            return a_lo, a_hi, None, None
+        return compute_bounds(
+            module, (z_lo, c_lo), (z_hi, c_hi), method=method, input_rows=rows,
+            **bound_options,
+        )  # fmt: skip
     if image_eps < 0:
         raise ValueError(f"image_eps must be >= 0, got {image_eps}")
     img_lo, img_hi = compute_bounds(
@@ -111,7 +158,17 @@ def action_bounds(
     )
     img_lo = torch.clamp(img_lo - image_eps, min=-1.0)
     img_hi = torch.clamp(img_hi + image_eps, max=1.0)
-    return compute_bounds(controller, img_lo, img_hi, method=method, **bound_options)
+    a_lo, a_hi = compute_bounds(controller, img_lo, img_hi, method=method, **bound_options)
+    return a_lo, a_hi, None, None
+
+
+def next_box(
+    task: Task, lo: Tensor, hi: Tensor, a_lo: Tensor, a_hi: Tensor, y_lo, y_hi
+) -> tuple[Tensor, Tensor]:
+    """The step's state box: coupled when the coupling rows were bounded."""
+    if y_lo is None:
+        return task.step_bounds(lo, hi, a_lo, a_hi)
+    return task.coupled_step_bounds(lo, hi, a_lo, a_hi, y_lo, y_hi)
 
 
 def _finite_rows(lo: Tensor, hi: Tensor) -> Tensor:
@@ -143,23 +200,25 @@ def reach(
     image_eps: float = 0.0,
     *,
     keep_graph: bool = False,
+    coupled: bool = True,
     on_step: Callable[[int], None] | None = None,
     **bound_options: Any,
 ) -> ReachResult:
     """K steps of sound reachable boxes from [s0_lo, s0_hi] ([B, state_dim]); see the module
-    docstring. `bound_options` go to `compute_bounds` (e.g. max_batch); `on_step(k)` is called
-    after each step (progress bars)."""
+    docstring. `coupled=False` steps with the action box alone (the paper's recipe);
+    `bound_options` go to `compute_bounds` (e.g. max_batch); `on_step(k)` is called after each
+    step (progress bars)."""
     _check_inputs(task, s0_lo, s0_hi, K)
     _check_eval_mode(generator, controller)
     method = normalise_method(method)
     with torch.set_grad_enabled(keep_graph and torch.is_grad_enabled()):
         return _reach(
             generator, controller, task, s0_lo, s0_hi, int(K), method, image_eps,
-            on_step, bound_options,
+            on_step, bool(coupled), bound_options,
         )  # fmt: skip
 
 
-def _reach(generator, controller, task, s0_lo, s0_hi, K, method, image_eps, on_step, opts):
+def _reach(generator, controller, task, s0_lo, s0_hi, K, method, image_eps, on_step, coupled, opts):
     batch, device = s0_lo.shape[0], s0_lo.device
     lo, hi = s0_lo, s0_hi
     active = task.box_is_safe(lo, hi) & _finite_rows(lo, hi)
@@ -180,10 +239,11 @@ def _reach(generator, controller, task, s0_lo, s0_hi, K, method, image_eps, on_s
                 on_step(k)
             continue
         sub_lo, sub_hi = lo.index_select(0, idx), hi.index_select(0, idx)
-        a_lo, a_hi = action_bounds(
-            generator, controller, task, sub_lo, sub_hi, method, image_eps, **opts
-        )
-        n_lo, n_hi = task.step_bounds(sub_lo, sub_hi, a_lo, a_hi)
+        a_lo, a_hi, y_lo, y_hi = step_inputs(
+            generator, controller, task, sub_lo, sub_hi, method, image_eps, coupled=coupled,
+            **opts,
+        )  # fmt: skip
+        n_lo, n_hi = next_box(task, sub_lo, sub_hi, a_lo, a_hi, y_lo, y_hi)
         ok = task.box_is_safe(n_lo, n_hi) & _finite_rows(n_lo, n_hi)
         lo, hi = lo.index_copy(0, idx, n_lo), hi.index_copy(0, idx, n_hi)
         a_los.append(a_nan.index_copy(0, idx, a_lo))

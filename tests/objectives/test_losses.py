@@ -8,6 +8,7 @@ from tensordict import TensorDict
 
 from spvt_rl.models.controller import MLPController
 from spvt_rl.objectives import ImitationLoss, SafetyLoss
+from spvt_rl.tasks.coupling import HeadingCoupledStep
 from spvt_rl.verify.reach import reach
 from tests.objectives.tiny_task import TinyLaneTask, tiny_models
 
@@ -157,3 +158,33 @@ def test_skip_saturated_keeps_the_loss_and_its_soundness(setup):
     assert (b["sigma_lo"] <= a["sigma_lo"] + 1e-6).all()  # never tighter than the pass
     assert (b["sigma_hi"] >= a["sigma_hi"] - 1e-6).all()
     assert b["safety"].item() == pytest.approx(a["safety"].item(), rel=1e-3)
+
+
+class CoupledTinyLaneTask(HeadingCoupledStep, TinyLaneTask):
+    """The tiny lane task with the bicycle tasks' coupled step."""
+
+
+@pytest.mark.parametrize("skip_saturated", [False, True])
+def test_coupled_safety_loss_matches_coupled_reach_and_trains(setup, skip_saturated):
+    _, gen, ctrl, states = setup
+    task = CoupledTinyLaneTask()
+    loss = SafetyLoss(gen, ctrl, task, horizon=5, bounds="crown", skip_saturated=skip_saturated)
+    plain = SafetyLoss(gen, ctrl, task, horizon=5, bounds="crown", coupled=False)
+    out = loss(TensorDict({"state": states}, [12]))
+    res = reach(gen, ctrl, task, states, states, 5, "crown")
+    alive = res.propagated[-1]
+    assert alive.any()
+    assert torch.allclose(out["sigma_lo"][alive, 0], res.lower[-1][alive, 0], atol=1e-5)
+    assert torch.allclose(out["sigma_hi"][alive, 0], res.upper[-1][alive, 0], atol=1e-5)
+    wide = plain(TensorDict({"state": states}, [12]))
+    assert out["safety"].item() <= wide["safety"].item() + 1e-6
+    g = torch.Generator().manual_seed(4)
+    with torch.no_grad():  # sampled closed loops end inside the coupled step-K bounds
+        for _ in range(30):
+            s = states
+            for _ in range(5):
+                s = task.step(s, ctrl(gen(task.sample_latent(12, g), task.condition(s))))
+            assert (s[:, :1] >= out["sigma_lo"] - 1e-5).all()
+            assert (s[:, :1] <= out["sigma_hi"] + 1e-5).all()
+    out["loss_safety"].backward()
+    assert sum(float(p.grad.abs().sum()) for p in ctrl.parameters()) > 0

@@ -46,6 +46,17 @@ def test_small_carla_run_writes_the_four_files(carla_reference_dir, tmp_path):
     assert "| anchor | 5 |" in summary and "| anchor | 10 |" in summary and "wall time" in summary
 
 
+def test_coupled_step_switch_reaches_the_summary(carla_reference_dir, tmp_path):
+    common = ("verify.n=12", "verify.k_max=8", "bounds=crown", "verify.falsify.enabled=false")
+    steps = {}
+    for flag, label in (("true", "coupled"), ("false", "interval")):
+        out = tmp_path / flag
+        results = run(_cfg(carla_reference_dir, *common, f"verify.coupled_step={flag}"), out)
+        assert f"- step bounds: {label}" in (out / "summary.md").read_text()
+        steps[flag] = results["anchor"].verified_steps
+    assert (steps["true"] >= steps["false"]).all()  # same states: never fewer verified steps
+
+
 def test_several_controllers_and_user_unit_states(carla_reference_dir, tmp_path):
     pid = carla_reference_dir / "pid_controller.pth"
     states_cm_deg = torch.tensor([[10.0, 1.0], [-40.0, -3.0], [60.0, 6.0], [0.0, 0.0]])
