@@ -22,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import shlex
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -212,6 +213,34 @@ def save_controller(
     return path
 
 
+#: command-line override prefixes that verify needs to rebuild the same task and models
+_VERIFY_KEYS = ("task", "home", "generator", "controller", "bounds", "device", "seed", "verify.")
+
+
+def verify_overrides(cfg: DictConfig, task: Task) -> list[str]:
+    """The overrides of this run that `spvt_rl.verify` needs too (task, models, bounds),
+    quoted for a shell; `task=<name>` alone outside a Hydra run."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        given = list(HydraConfig.get().overrides.task)
+    except (ImportError, ValueError):
+        given = []
+    keys = [o.split("=", 1)[0].lstrip("+~") for o in given]
+    keep = [
+        o
+        for o, key in zip(given, keys)
+        if key.startswith(_VERIFY_KEYS)
+        and key not in ("verify.initial_states", "verify.controllers")
+    ]
+    if not any(o.startswith("task=") for o in keep):
+        keep.insert(0, f"task={task.name}")
+    ref = cfg.task.get("reference_dir") if "task" in cfg else None
+    if ref and not any(o.startswith("task.reference_dir=") for o in keep):
+        keep.append(f"task.reference_dir={ref}")
+    return [shlex.quote(o) for o in keep]
+
+
 def _merged(cfg: DictConfig) -> dict[str, Any]:
     values: dict[str, Any] = {}
     for section in ("trainer", "train", "loss"):
@@ -309,7 +338,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         print(
             f"[spvt-rl] train: stopped at epoch {trainer.epoch}; resume with train.resume=true, "
             f"or verify this controller on the run's SPV states: python -m spvt_rl.verify "
-            f"task={task.name} verify.initial_states={out_dir / SPV_STATES_FILE} "
+            f"{' '.join(verify_overrides(cfg, task))} "
+            f"verify.initial_states={out_dir / SPV_STATES_FILE} "
             f"'verify.controllers=[anchor,spvt:{path}]'"
         )
         return {"stopped_at": trainer.epoch, "checkpoint": str(ckpt), "controller": str(path)}

@@ -3,12 +3,15 @@ exactly the state of an uninterrupted run (authors' CARLA models, smoke sizes)."
 
 from __future__ import annotations
 
+import shlex
+
 import pytest
 import torch
 
 from spvt_rl.config import compose
 from spvt_rl.models.checkpoint import load_checkpoint
 from spvt_rl.train import run
+from spvt_rl.verify.command import run as verify_run
 
 
 def _cfg(ref, *extra):
@@ -23,7 +26,7 @@ def _cfg(ref, *extra):
 
 @pytest.mark.reference
 def test_interrupted_then_resumed_run_matches_uninterrupted(
-    carla_reference_dir, tmp_path, monkeypatch
+    carla_reference_dir, tmp_path, monkeypatch, capsys
 ):
     monkeypatch.setenv("SPVT_HOME", str(tmp_path / "home-a"))
     run(_cfg(carla_reference_dir), tmp_path / "straight")
@@ -37,6 +40,16 @@ def test_interrupted_then_resumed_run_matches_uninterrupted(
     trainer = torch.load(stopped["checkpoint"], weights_only=True)["trainer"]["controller"]
     assert at_stop.keys() == trainer.keys()
     assert all(torch.equal(at_stop[k], trainer[k]) for k in at_stop)
+    # the printed verify command runs as printed (small K here)
+    printed = capsys.readouterr().out.split("python -m spvt_rl.verify ")[1].splitlines()[0]
+    overrides = shlex.split(printed)
+    assert f"task.reference_dir={carla_reference_dir}" in overrides
+    verify_run(
+        compose([*overrides, "verify.k_max=2", "verify.falsify.enabled=false",
+                 "verify.progress=false"]),
+        tmp_path / "verify_stopped",
+    )  # fmt: skip
+    assert (tmp_path / "verify_stopped" / "summary.md").is_file()
     run(_cfg(carla_reference_dir, "train.resume=true"), tmp_path / "resumed")
 
     a = load_checkpoint(tmp_path / "straight" / "controller.pt")["state_dict"]
