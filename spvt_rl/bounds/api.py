@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -251,7 +252,7 @@ def _run(module, lows, highs, settings, max_batch, smooth, input_rows=None) -> t
     else:
         step = int(max_batch)
     if input_rows is not None:
-        _check_input_rows(input_rows, lows, _numel(graph.ops[graph.output].shape))
+        _check_input_rows(input_rows, lows, math.prod(graph.ops[graph.output].shape))
     out_lo, out_hi, row_lo, row_hi = [], [], [], []
     for k in range(0, batch, step):
         boxes = [(lo[k : k + step], hi[k : k + step]) for lo, hi in zip(lows, highs)]
@@ -266,10 +267,3 @@ def _run(module, lows, highs, settings, max_batch, smooth, input_rows=None) -> t
     if input_rows is None:
         return result
     return (*result, torch.cat(row_lo), torch.cat(row_hi))
-
-
-def _numel(shape: tuple[int, ...]) -> int:
-    n = 1
-    for d in shape:
-        n *= d
-    return n

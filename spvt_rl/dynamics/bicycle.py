@@ -41,7 +41,8 @@ class PathFollowingBicycle(Dynamics):
         return f"PathFollowingBicycle(v={self.speed}, L={self.wheelbase}, dt={self.dt})"
 
     @property
-    def _turn_gain(self) -> float:
+    def turn_gain(self) -> float:
+        """v dt / L: the heading change per unit tan(phi)."""
         return self.speed * self.dt / self.wheelbase
 
     def step(self, s: Tensor, u: Tensor) -> Tensor:
@@ -52,7 +53,7 @@ class PathFollowingBicycle(Dynamics):
             )
         d, psi = s[:, 0], s[:, 1]
         phi = u[:, 0]
-        psi_next = psi + self._turn_gain * torch.tan(phi)
+        psi_next = psi + self.turn_gain * torch.tan(phi)
         d_next = d + (self.speed * self.dt) * torch.sin(psi)
         return torch.stack([d_next, psi_next], dim=1)
 
@@ -63,7 +64,7 @@ class PathFollowingBicycle(Dynamics):
         iv.check_box(u_lo, u_hi, 1, "bicycle action box")
         d, psi = Interval(s_lo[:, 0], s_hi[:, 0]), Interval(s_lo[:, 1], s_hi[:, 1])
         phi = Interval(u_lo[:, 0], u_hi[:, 0])
-        psi_next = psi + iv.scale(iv.tan(phi), self._turn_gain)
+        psi_next = psi + iv.scale(iv.tan(phi), self.turn_gain)
         d_next = d + iv.scale(iv.sin(psi), self.speed * self.dt)
         box = iv.stack([d_next, psi_next], dim=1)
         return box.lo, box.hi

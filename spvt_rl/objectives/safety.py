@@ -188,15 +188,12 @@ class SafetyLoss(LossModule):
             steps = steps + safe.long()
         return lo, hi, steps
 
-    def action_bounds(self, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
-        """Controller-output box over the latent box and the state box [lo, hi]."""
-        return self.step_inputs(lo, hi, coupled=False)[:2]
-
-    def step_inputs(self, lo: Tensor, hi: Tensor, coupled: bool | None = None):
-        """Action box and coupling-row bounds (None when not coupled); see `reach.step_inputs`."""
+    def step_inputs(self, lo: Tensor, hi: Tensor):
+        """Action box over the latent box and the state box [lo, hi], and the coupling-row
+        bounds (None when not coupled); see `reach.step_inputs`."""
         return step_inputs(
             self.generator, self.controller, self.task, lo, hi, self.method, self.image_eps,
-            coupled=self.coupled if coupled is None else coupled, module=self._composed[0],
+            coupled=self.coupled, module=self._composed[0],
             **self.bound_options,
         )  # fmt: skip
 

@@ -36,7 +36,7 @@ class HeadingCoupledStep:
 
     @property
     def _coupling_gain(self) -> float:
-        return self.dynamics.speed * self.dynamics.dt / self.dynamics.wheelbase * self.max_steer
+        return self.dynamics.turn_gain * self.max_steer
 
     def step_coupling(self) -> tuple[Tensor, Tensor] | None:
         """(output index [1], condition weights [1, condition_dim]) of the row a + psi / k;
@@ -53,7 +53,7 @@ class HeadingCoupledStep:
         """Next state box from the action box and the bounds [y_lo, y_hi] ([B, 1]) of
         a + psi / k over the same state and latent box."""
         n_lo, n_hi = self.step_bounds(lo, hi, a_lo, a_hi)
-        g = self.dynamics.speed * self.dynamics.dt / self.dynamics.wheelbase
+        g = self.dynamics.turn_gain
         linear = iv.scale(Interval(y_lo[:, 0], y_hi[:, 0]), self._coupling_gain)
         phi_lo = a_lo[:, 0] * self.max_steer
         phi_hi = a_hi[:, 0] * self.max_steer
