@@ -90,6 +90,10 @@ verify:
   coupled_step: true       # bicycle tasks: the bound pass also bounds a + psi / k, so the step
                            # keeps the steering's correction of the heading (spvt_rl.tasks.coupling);
                            # false: next box from the action box alone (the paper's recipe)
+  split_widths: null       # state-box splitting: widest piece per state variable (SI units, null
+                           # = never cut it), e.g. [null, 0.002] cuts carla_ref's heading into
+                           # 2 mrad pieces; null: no splitting (spvt_rl.verify.split)
+  max_pieces: 32           # at most this many pieces per box and step
   dtype: float64           # verification arithmetic
   chunk_size: 250          # initial states per reach/falsify batch (caps memory)
   seed: ${seed}

@@ -310,7 +310,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     seed_everything(int(cfg.seed))
     device = resolve_device(str(cfg.device))
     task = make_task(cfg.task)
-    from spvt_rl.verify.command import load_models, resolve_image_eps, run_spv
+    from spvt_rl.verify.command import load_models, reach_options, resolve_image_eps, run_spv
 
     generator, anchor = load_models(cfg, task)
     generator, anchor = generator.to(device).eval(), anchor.to(device).eval()
@@ -379,6 +379,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
             falsify_options=to_container(cfg.verify.get("falsify")) or {},
             seed=int(cfg.verify.seed), progress=bool(cfg.verify.get("progress", True)),
             coupled=bool(cfg.verify.get("coupled_step", True)),
+            reach_options=reach_options(cfg.verify),
             settings={
                 "initial states": spv_source,
                 "training": f"{cfg.trainer.kind}, {trainer.describe()}",

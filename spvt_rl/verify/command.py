@@ -207,8 +207,10 @@ def verify_controller(
     progress: bool = True,
     desc: str = "reach",
     coupled: bool = True,
+    reach_options: Mapping[str, Any] | None = None,
 ) -> np.ndarray:
-    """Verified-step counts [N] for point initial states (models already in dtype/device)."""
+    """Verified-step counts [N] for point initial states (models already in dtype/device);
+    `reach_options` go to `reach` (split_widths, max_pieces)."""
     chunks = _chunks(states.shape[0], chunk_size)
     steps = []
     with tqdm(total=len(chunks) * K, desc=desc, unit="step", disable=not progress) as bar:
@@ -217,7 +219,8 @@ def verify_controller(
             s = states[sl]
             result = reach(
                 generator, controller, task, s, s, K, method, image_eps, coupled=coupled,
-                on_step=lambda _k: bar.update(1), **dict(bound_options or {}),
+                on_step=lambda _k: bar.update(1), **dict(reach_options or {}),
+                **dict(bound_options or {}),
             )  # fmt: skip
             steps.append(result.verified_steps.cpu())
     return torch.cat(steps).numpy()
@@ -266,11 +269,13 @@ def run_spv(
     progress: bool = True,
     settings: Mapping[str, Any] | None = None,
     coupled: bool = True,
+    reach_options: Mapping[str, Any] | None = None,
 ) -> dict[str, ControllerSPV]:
     """SPV of every controller on the same SI initial states [N, state_dim]; writes
     spv_steps.csv, spv_curve.csv, spv_curve.png and summary.md into `out_dir` (when given).
 
-    `falsify_options=None` uses the defaults; `{"enabled": False}` skips falsification. Raises
+    `reach_options` go to `reach` (split_widths, max_pieces). `falsify_options=None` uses the
+    defaults; `{"enabled": False}` skips falsification. Raises
     `SoundnessError` (after writing the files) if a verified state is falsified.
     """
     if not controllers:
@@ -295,7 +300,7 @@ def run_spv(
         steps = verify_controller(
             gen, ctrl, task, states, K, method, image_eps=image_eps, chunk_size=chunk_size,
             bound_options=bound_options, progress=progress, desc=f"reach {name}",
-            coupled=coupled,
+            coupled=coupled, reach_options=reach_options,
         )  # fmt: skip
         seconds = {"reach": time.perf_counter() - t0, "reach CPU": time.process_time() - c0}
         first_unsafe = None
@@ -321,6 +326,7 @@ def run_spv(
             "delta": delta,
             "image_eps (L-inf)": image_eps,
             "step bounds": "coupled" if coupled and task.step_coupling() else "interval",
+            "state splitting": describe_split(reach_options),
             "dtype": str(dtype).replace("torch.", ""),
             "device": str(device),
             "latent box": f"[-{task.latent_bound}, {task.latent_bound}]^{task.latent_dim}",
@@ -335,6 +341,25 @@ def run_spv(
     if errors:
         raise SoundnessError("\n".join(errors))
     return results
+
+
+def reach_options(vcfg: Any) -> dict[str, Any]:
+    """`reach` options from the verify config: state-box splitting (none by default)."""
+    widths = vcfg.get("split_widths")
+    if widths is None:
+        return {}
+    return {
+        "split_widths": [None if w is None else float(w) for w in widths],
+        "max_pieces": int(vcfg.get("max_pieces", 32)),
+    }
+
+
+def describe_split(options: Mapping[str, Any] | None) -> str:
+    """One summary line for the state splitting that `reach_options` asks for."""
+    if not options or options.get("split_widths") is None:
+        return "none"
+    widths = ", ".join("-" if w is None else f"{w:g}" for w in options["split_widths"])
+    return f"pieces at most ({widths}) wide, <= {options.get('max_pieces', 32)} per box and step"
 
 
 # ---- the command -------------------------------------------------------------------------------
@@ -392,6 +417,7 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
         seed=int(vcfg.seed),
         progress=bool(vcfg.get("progress", True)),
         coupled=bool(vcfg.get("coupled_step", True)),
+        reach_options=reach_options(vcfg),
         settings={
             "initial states": source,
             "controllers": ", ".join(controllers),

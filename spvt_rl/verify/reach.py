@@ -14,6 +14,10 @@ For a batch of initial state boxes and k = 0..K-1:
    uses them: the steering's correction of the heading is kept (`spvt_rl.tasks.coupling`);
 4. safety check `task.box_is_safe` (a box with any non-finite bound is unsafe).
 
+With `split_widths`, steps 1-3 run on a grid of pieces that covers the state box and the next
+box is the hull of the pieces' next boxes (`spvt_rl.verify.split`): tighter, at the price of
+one bound pass per piece.
+
 A sample whose box is found unsafe stops being propagated: its later boxes are *frozen* at the
 last computed box (the unsafe one), and `propagated[t, i]` says whether box t of sample i was
 actually computed. `verified_steps[i]` is the largest k such that boxes 0..k are all verified
@@ -26,7 +30,7 @@ parameters (and to s0 if it requires grad) for the safety loss; by default the p
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,6 +39,7 @@ from torch import Tensor, nn
 
 from spvt_rl.models.closed_loop import PerceptionController
 from spvt_rl.tasks.base import Task
+from spvt_rl.verify.split import check_split, merge_pieces, split_boxes
 
 METHODS = ("ibp", "crown", "crown-ibp", "alpha-crown")
 
@@ -171,6 +176,23 @@ def next_box(
     return task.coupled_step_bounds(lo, hi, a_lo, a_hi, y_lo, y_hi)
 
 
+def _step(generator, controller, task, lo, hi, method, image_eps, coupled, split, opts):
+    """Action box and next state box of one step, on a grid of pieces when `split` asks."""
+    widths, max_pieces = split
+    if widths is None:
+        a_lo, a_hi, y_lo, y_hi = step_inputs(
+            generator, controller, task, lo, hi, method, image_eps, coupled=coupled, **opts
+        )
+        return a_lo, a_hi, *next_box(task, lo, hi, a_lo, a_hi, y_lo, y_hi)
+    p_lo, p_hi, owner = split_boxes(lo, hi, widths, max_pieces)
+    a_lo, a_hi, y_lo, y_hi = step_inputs(
+        generator, controller, task, p_lo, p_hi, method, image_eps, coupled=coupled, **opts
+    )
+    n_lo, n_hi = next_box(task, p_lo, p_hi, a_lo, a_hi, y_lo, y_hi)
+    n = lo.shape[0]
+    return (*merge_pieces(a_lo, a_hi, owner, n), *merge_pieces(n_lo, n_hi, owner, n))
+
+
 def _finite_rows(lo: Tensor, hi: Tensor) -> Tensor:
     return torch.isfinite(lo).all(dim=1) & torch.isfinite(hi).all(dim=1)
 
@@ -201,24 +223,33 @@ def reach(
     *,
     keep_graph: bool = False,
     coupled: bool = True,
+    split_widths: Sequence[float | None] | None = None,
+    max_pieces: int = 32,
     on_step: Callable[[int], None] | None = None,
     **bound_options: Any,
 ) -> ReachResult:
     """K steps of sound reachable boxes from [s0_lo, s0_hi] ([B, state_dim]); see the module
     docstring. `coupled=False` steps with the action box alone (the paper's recipe);
+    `split_widths` (one entry per state variable, None = never cut it) steps every box as a
+    grid of smaller pieces and takes the hull of their next boxes (`spvt_rl.verify.split`,
+    at most `max_pieces` pieces per box and step);
     `bound_options` go to `compute_bounds` (e.g. max_batch); `on_step(k)` is called after each
     step (progress bars)."""
     _check_inputs(task, s0_lo, s0_hi, K)
     _check_eval_mode(generator, controller)
     method = normalise_method(method)
+    split = check_split(split_widths, task.state_dim, max_pieces)
     with torch.set_grad_enabled(keep_graph and torch.is_grad_enabled()):
         return _reach(
             generator, controller, task, s0_lo, s0_hi, int(K), method, image_eps,
-            on_step, bool(coupled), bound_options,
+            on_step, bool(coupled), (split, int(max_pieces)), bound_options,
         )  # fmt: skip
 
 
-def _reach(generator, controller, task, s0_lo, s0_hi, K, method, image_eps, on_step, coupled, opts):
+def _reach(
+    generator, controller, task, s0_lo, s0_hi, K, method, image_eps, on_step, coupled, split,
+    opts,
+):  # fmt: skip
     batch, device = s0_lo.shape[0], s0_lo.device
     lo, hi = s0_lo, s0_hi
     active = task.box_is_safe(lo, hi) & _finite_rows(lo, hi)
@@ -239,11 +270,9 @@ def _reach(generator, controller, task, s0_lo, s0_hi, K, method, image_eps, on_s
                 on_step(k)
             continue
         sub_lo, sub_hi = lo.index_select(0, idx), hi.index_select(0, idx)
-        a_lo, a_hi, y_lo, y_hi = step_inputs(
-            generator, controller, task, sub_lo, sub_hi, method, image_eps, coupled=coupled,
-            **opts,
-        )  # fmt: skip
-        n_lo, n_hi = next_box(task, sub_lo, sub_hi, a_lo, a_hi, y_lo, y_hi)
+        a_lo, a_hi, n_lo, n_hi = _step(
+            generator, controller, task, sub_lo, sub_hi, method, image_eps, coupled, split, opts
+        )
         ok = task.box_is_safe(n_lo, n_hi) & _finite_rows(n_lo, n_hi)
         lo, hi = lo.index_copy(0, idx, n_lo), hi.index_copy(0, idx, n_hi)
         a_los.append(a_nan.index_copy(0, idx, a_lo))

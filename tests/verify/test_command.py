@@ -57,6 +57,25 @@ def test_coupled_step_switch_reaches_the_summary(carla_reference_dir, tmp_path):
     assert (steps["true"] >= steps["false"]).all()  # same states: never fewer verified steps
 
 
+def test_state_splitting_reaches_reach_and_the_summary(carla_reference_dir, tmp_path):
+    common = ("verify.n=12", "verify.k_max=6", "bounds=crown", "verify.falsify.enabled=true")
+    plain = run(_cfg(carla_reference_dir, *common), tmp_path / "plain")
+    assert "- state splitting: none" in (tmp_path / "plain" / "summary.md").read_text()
+    out = tmp_path / "split"
+    split = run(
+        _cfg(
+            carla_reference_dir, *common, "verify.split_widths=[null,0.002]", "verify.max_pieces=8"
+        ),
+        out,
+    )
+    text = (out / "summary.md").read_text()
+    assert "- state splitting: pieces at most (-, 0.002) wide, <= 8 per box and step" in text
+    # the anchor's heading boxes blow up within a few steps: cutting them verifies more steps
+    assert split["anchor"].verified_steps.sum() > plain["anchor"].verified_steps.sum()
+    with pytest.raises(ValueError, match="one entry per state variable"):
+        run(_cfg(carla_reference_dir, *common, "verify.split_widths=[0.002]"), tmp_path / "bad")
+
+
 def test_several_controllers_and_user_unit_states(carla_reference_dir, tmp_path):
     pid = carla_reference_dir / "pid_controller.pth"
     states_cm_deg = torch.tensor([[10.0, 1.0], [-40.0, -3.0], [60.0, 6.0], [0.0, 0.0]])

@@ -1,0 +1,91 @@
+"""State-box splitting: bound each step on a cover of the state box by smaller boxes.
+
+CROWN's relaxation of generator + controller loosens quickly with the width of the state box
+(on the authors' CARLA models an action bound over a heading box 0.5 degrees wide is about five
+times the one over a point). The state is low-dimensional, so the box can be cut into a grid of
+pieces, each stepped on its own, and the next box is the hull of the pieces' next boxes:
+sound because the pieces cover the box (neighbours share their cut, the outer faces are the
+box's own), and much tighter because each piece's action bound is narrow.
+
+`split_widths[j]` is the widest piece wanted along state variable j (None: never cut j); a
+sample's box gets ceil(width_j / split_widths[j]) pieces along j, at most `max_pieces` in all
+(the counts shrink evenly when the grid would be larger).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+
+def check_split(split_widths: Sequence[float | None] | None, state_dim: int, max_pieces: int):
+    """Validate a split spec; returns a [state_dim] tensor of widths (inf: no cut) or None."""
+    if split_widths is None:
+        return None
+    widths = list(split_widths)
+    if len(widths) != state_dim:
+        raise ValueError(
+            f"split_widths needs one entry per state variable ({state_dim}), got {len(widths)}"
+        )
+    values = [math.inf if w is None else float(w) for w in widths]
+    if any(not (v > 0) for v in values):
+        raise ValueError(f"split_widths must be positive (or null for no cut), got {widths}")
+    if int(max_pieces) < 1:
+        raise ValueError(f"max_pieces must be >= 1, got {max_pieces}")
+    if all(math.isinf(v) for v in values):
+        return None
+    return torch.tensor(values, dtype=torch.float64)
+
+
+def piece_counts(lo: Tensor, hi: Tensor, widths: Tensor, max_pieces: int) -> Tensor:
+    """Pieces per state variable for each box, [B, n] long, product <= max_pieces."""
+    want = torch.ceil((hi - lo).double() / widths.to(lo.device)).clamp(min=1)
+    want = torch.where(torch.isfinite(want), want, torch.ones_like(want))
+    cut = (want > 1).sum(dim=1, keepdim=True).clamp(min=1)
+    total = want.prod(dim=1, keepdim=True)
+    # shrink every cut dimension by the same factor until the grid fits
+    factor = torch.clamp(total / max_pieces, min=1.0) ** (1.0 / cut)
+    counts = torch.floor(want / factor).clamp(min=1).long()
+    while True:
+        over = counts.prod(dim=1) > max_pieces
+        if not bool(over.any()):
+            return counts
+        big = counts.argmax(dim=1)
+        counts[over, big[over]] -= 1
+
+
+def split_boxes(
+    lo: Tensor, hi: Tensor, widths: Tensor, max_pieces: int
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Cover each box [lo, hi] ([B, n]) by a grid of pieces: (piece_lo, piece_hi, owner), the
+    pieces [P, n] and the index [P] of the box each one belongs to."""
+    counts = piece_counts(lo, hi, widths, max_pieces)
+    parts_lo, parts_hi, owners = [], [], []
+    for combo in torch.unique(counts, dim=0):
+        rows = (counts == combo).all(dim=1).nonzero(as_tuple=True)[0]
+        box_lo, box_hi = lo.index_select(0, rows), hi.index_select(0, rows)
+        cuts = [_cuts(box_lo[:, j], box_hi[:, j], int(c)) for j, c in enumerate(combo.tolist())]
+        for cell in itertools.product(*(range(int(c)) for c in combo.tolist())):
+            parts_lo.append(torch.stack([cuts[j][i] for j, i in enumerate(cell)], dim=1))
+            parts_hi.append(torch.stack([cuts[j][i + 1] for j, i in enumerate(cell)], dim=1))
+            owners.append(rows)
+    return torch.cat(parts_lo), torch.cat(parts_hi), torch.cat(owners)
+
+
+def _cuts(lo: Tensor, hi: Tensor, n: int) -> list[Tensor]:
+    """n + 1 cut points from lo to hi; the ends are lo and hi exactly."""
+    inner = [lo + (hi - lo) * (i / n) for i in range(1, n)]
+    return [lo, *[torch.minimum(torch.maximum(c, lo), hi) for c in inner], hi]
+
+
+def merge_pieces(lo: Tensor, hi: Tensor, owner: Tensor, n_boxes: int) -> tuple[Tensor, Tensor]:
+    """The hull of the pieces' boxes per owner: [n_boxes, ...] lower and upper bounds."""
+    shape = (n_boxes, *lo.shape[1:])
+    index = owner.view(-1, *([1] * (lo.ndim - 1))).expand_as(lo)
+    out_lo = lo.new_full(shape, math.inf).scatter_reduce(0, index, lo, "amin")
+    out_hi = hi.new_full(shape, -math.inf).scatter_reduce(0, index, hi, "amax")
+    return out_lo, out_hi
