@@ -31,6 +31,7 @@ from spvt_rl.tasks.base import Task
 from spvt_rl.verify.falsify import SoundnessError, check_disjoint, falsify
 from spvt_rl.verify.reach import normalise_method, reach
 from spvt_rl.verify.report import ControllerSPV, write_spv_report
+from spvt_rl.verify.split import DEFAULT_MAX_PIECES
 
 log = logging.getLogger(__name__)
 
@@ -350,7 +351,7 @@ def reach_options(vcfg: Any) -> dict[str, Any]:
         return {}
     return {
         "split_widths": [None if w is None else float(w) for w in widths],
-        "max_pieces": int(vcfg.get("max_pieces", 32)),
+        "max_pieces": int(vcfg.get("max_pieces", DEFAULT_MAX_PIECES)),
     }
 
 
@@ -359,7 +360,8 @@ def describe_split(options: Mapping[str, Any] | None) -> str:
     if not options or options.get("split_widths") is None:
         return "none"
     widths = ", ".join("-" if w is None else f"{w:g}" for w in options["split_widths"])
-    return f"pieces at most ({widths}) wide, <= {options.get('max_pieces', 32)} per box and step"
+    most = options.get("max_pieces", DEFAULT_MAX_PIECES)
+    return f"pieces at most ({widths}) wide, <= {most} per box and step"
 
 
 # ---- the command -------------------------------------------------------------------------------

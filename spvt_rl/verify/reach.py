@@ -39,7 +39,7 @@ from torch import Tensor, nn
 
 from spvt_rl.models.closed_loop import PerceptionController
 from spvt_rl.tasks.base import Task
-from spvt_rl.verify.split import check_split, merge_pieces, split_boxes
+from spvt_rl.verify.split import DEFAULT_MAX_PIECES, check_split, merge_pieces, split_boxes
 
 METHODS = ("ibp", "crown", "crown-ibp", "alpha-crown")
 
@@ -179,18 +179,19 @@ def next_box(
 def _step(generator, controller, task, lo, hi, method, image_eps, coupled, split, opts):
     """Action box and next state box of one step, on a grid of pieces when `split` asks."""
     widths, max_pieces = split
-    if widths is None:
-        a_lo, a_hi, y_lo, y_hi = step_inputs(
-            generator, controller, task, lo, hi, method, image_eps, coupled=coupled, **opts
-        )
-        return a_lo, a_hi, *next_box(task, lo, hi, a_lo, a_hi, y_lo, y_hi)
-    p_lo, p_hi, owner = split_boxes(lo, hi, widths, max_pieces)
+    n_boxes, owner = lo.shape[0], None
+    if widths is not None:
+        lo, hi, owner = split_boxes(lo, hi, widths, max_pieces)
     a_lo, a_hi, y_lo, y_hi = step_inputs(
-        generator, controller, task, p_lo, p_hi, method, image_eps, coupled=coupled, **opts
+        generator, controller, task, lo, hi, method, image_eps, coupled=coupled, **opts
     )
-    n_lo, n_hi = next_box(task, p_lo, p_hi, a_lo, a_hi, y_lo, y_hi)
-    n = lo.shape[0]
-    return (*merge_pieces(a_lo, a_hi, owner, n), *merge_pieces(n_lo, n_hi, owner, n))
+    n_lo, n_hi = next_box(task, lo, hi, a_lo, a_hi, y_lo, y_hi)
+    if owner is None:
+        return a_lo, a_hi, n_lo, n_hi
+    return (
+        *merge_pieces(a_lo, a_hi, owner, n_boxes),
+        *merge_pieces(n_lo, n_hi, owner, n_boxes),
+    )
 
 
 def _finite_rows(lo: Tensor, hi: Tensor) -> Tensor:
@@ -224,7 +225,7 @@ def reach(
     keep_graph: bool = False,
     coupled: bool = True,
     split_widths: Sequence[float | None] | None = None,
-    max_pieces: int = 32,
+    max_pieces: int = DEFAULT_MAX_PIECES,
     on_step: Callable[[int], None] | None = None,
     **bound_options: Any,
 ) -> ReachResult:

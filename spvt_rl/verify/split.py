@@ -21,6 +21,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+DEFAULT_MAX_PIECES = 32
+
 
 def check_split(split_widths: Sequence[float | None] | None, state_dim: int, max_pieces: int):
     """Validate a split spec; returns a [state_dim] tensor of widths (inf: no cut) or None."""
