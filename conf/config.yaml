@@ -86,6 +86,8 @@ verify:
   delta: 0.05              # confidence 1 - delta of the lower bounds
   initial_states: null     # .pt tensor [N, state_dim] in the task's user units (else sampled)
   controllers: []          # [anchor, name=path, path]; empty: the task's anchor
+  generator: null          # a generator checkpoint (fit_generator's generator.pt); null: the
+                           # task's own or the cached fit_generator stage
   image_eps: 0.0           # Assumption 1's L-inf epsilon: a number, or auto (assumption1.json)
   coupled_step: true       # bicycle tasks: the bound pass also bounds a + psi / k, so the step
                            # keeps the steering's correction of the heading (spvt_rl.tasks.coupling);

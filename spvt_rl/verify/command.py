@@ -32,6 +32,7 @@ from spvt_rl.verify.falsify import SoundnessError, check_disjoint, falsify
 from spvt_rl.verify.reach import normalise_method, reach
 from spvt_rl.verify.report import ControllerSPV, write_spv_report
 from spvt_rl.verify.split import DEFAULT_MAX_PIECES
+from spvt_rl.verify.vacuity import action_widths, dynamics_only_steps
 
 log = logging.getLogger(__name__)
 
@@ -41,9 +42,11 @@ ASSUMPTION1_FILE = "assumption1.json"
 
 # ---- models --------------------------------------------------------------------------------------
 def load_models(cfg: DictConfig, task: Task, need_anchor: bool = True):
-    """(generator, anchor) for the task: its released models when it ships them
-    (`task.pretrained_*`), otherwise the cached pipeline stages (fit_generator / pretrain)."""
-    generator = task.pretrained_generator()
+    """(generator, anchor) for the task: `verify.generator` (a checkpoint path) when set, else
+    its released models when it ships them (`task.pretrained_*`), otherwise the cached pipeline
+    stages (fit_generator / pretrain)."""
+    path = (cfg.get("verify") or {}).get("generator")
+    generator = load_generator_file(path, task) if path else task.pretrained_generator()
     if generator is None:
         generator = _stage_function("spvt_rl.fit_generator", "ensure_generator")(cfg)
     anchor = None
@@ -52,6 +55,26 @@ def load_models(cfg: DictConfig, task: Task, need_anchor: bool = True):
         if anchor is None:
             anchor = _stage_function("spvt_rl.pretrain", "ensure_anchor")(cfg)
     return generator, anchor
+
+
+def load_generator_file(path: str | Path, task: Task) -> nn.Module:
+    """A generator checkpoint as `fit_generator` saves it (`verify.generator=.../generator.pt`);
+    its folder becomes `artifact_dir`, so `verify.image_eps=auto` reads assumption1.json there."""
+    from spvt_rl.models.checkpoint import load_module
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"verify.generator: file not found: {path}")
+    generator = load_module(path)
+    latent_dim = getattr(generator, "latent_dim", task.latent_dim)
+    if int(latent_dim) != task.latent_dim:
+        raise ValueError(
+            f"verify.generator {path} has latent size {latent_dim}, task {task.name!r} "
+            f"{task.latent_dim}; pass the matching size (+task.params.latent_dim={latent_dim})"
+        )
+    generator.artifact_dir = path.parent
+    generator.latent_bound = float(task.latent_bound)
+    return generator
 
 
 def _stage_function(module_name: str, function: str):
@@ -273,7 +296,9 @@ def run_spv(
     reach_options: Mapping[str, Any] | None = None,
 ) -> dict[str, ControllerSPV]:
     """SPV of every controller on the same SI initial states [N, state_dim]; writes
-    spv_steps.csv, spv_curve.csv, spv_curve.png and summary.md into `out_dir` (when given).
+    spv_steps.csv, spv_curve.csv, spv_curve.png, summary.md and spv_summary.json into `out_dir`
+    (when given). Beside each controller's counts: the run's dynamics-only counts (any action,
+    `spvt_rl.verify.vacuity`) and the CROWN / sampled action widths at the states.
 
     `reach_options` go to `reach` (split_widths, max_pieces). `falsify_options=None` uses the
     defaults; `{"enabled": False}` skips falsification. Raises
@@ -293,6 +318,9 @@ def run_spv(
     if isinstance(search_dtype, str):
         search_dtype = resolve_dtype(search_dtype)
     gen = _prepare(generator, dtype, device)
+    t_dyn = time.perf_counter()
+    dyn_steps = dynamics_only_steps(task, states, K, reach_options)
+    t_dyn = time.perf_counter() - t_dyn
     results: dict[str, ControllerSPV] = {}
     errors: list[str] = []
     for name, controller in controllers.items():
@@ -304,6 +332,12 @@ def run_spv(
             coupled=coupled, reach_options=reach_options,
         )  # fmt: skip
         seconds = {"reach": time.perf_counter() - t0, "reach CPU": time.process_time() - c0}
+        t0 = time.perf_counter()
+        widths = action_widths(
+            gen, ctrl, task, states, method, image_eps=image_eps, chunk_size=chunk_size,
+            bound_options=bound_options, seed=seed,
+        )  # fmt: skip
+        seconds["action widths"] = time.perf_counter() - t0
         first_unsafe = None
         if do_falsify:
             t1, c1 = time.perf_counter(), time.process_time()
@@ -313,11 +347,8 @@ def run_spv(
             )  # fmt: skip
             seconds["falsify"] = time.perf_counter() - t1
             seconds["falsify CPU"] = time.process_time() - c1
-            try:
-                check_disjoint(torch.from_numpy(steps), torch.from_numpy(first_unsafe), name)
-            except SoundnessError as err:
-                errors.append(str(err))
-        results[name] = ControllerSPV(steps, first_unsafe, seconds)
+            errors += _soundness_errors(name, steps, dyn_steps, first_unsafe)
+        results[name] = ControllerSPV(steps, first_unsafe, seconds, dyn_steps, widths)
     if out_dir is not None:
         info = {
             "task": task.name,
@@ -328,6 +359,7 @@ def run_spv(
             "image_eps (L-inf)": image_eps,
             "step bounds": "coupled" if coupled and task.step_coupling() else "interval",
             "state splitting": describe_split(reach_options),
+            "dynamics-only reach": f"any action in [-1, 1], interval step, {t_dyn:.2f} s",
             "dtype": str(dtype).replace("torch.", ""),
             "device": str(device),
             "latent box": f"[-{task.latent_bound}, {task.latent_bound}]^{task.latent_dim}",
@@ -342,6 +374,21 @@ def run_spv(
     if errors:
         raise SoundnessError("\n".join(errors))
     return results
+
+
+def _soundness_errors(
+    name: str, steps: np.ndarray, dyn_steps: np.ndarray, first_unsafe: np.ndarray
+) -> list[str]:
+    """Witnesses against the controller's counts and against the dynamics-only counts (a
+    state verified under any action cannot have an unsafe trajectory under this one)."""
+    errors = []
+    witnesses = torch.from_numpy(first_unsafe)
+    for counts, label in ((steps, name), (dyn_steps, f"the dynamics-only reach ({name})")):
+        try:
+            check_disjoint(torch.from_numpy(counts), witnesses, label)
+        except SoundnessError as err:
+            errors.append(str(err))
+    return errors
 
 
 def reach_options(vcfg: Any) -> dict[str, Any]:
@@ -436,9 +483,19 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
         )
     print(f"[spvt-rl] verify: wrote {out_dir} in {total:.1f} s")
     for name, r in results.items():
-        frac = {k: float(np.mean(r.verified_steps >= k)) for k in (5, 10, 20, K) if k <= K}
-        print(
-            f"[spvt-rl]   {name}: verified fraction "
-            + ", ".join(f"K={k}: {v:.3f}" for k, v in frac.items())
-        )
+        print(f"[spvt-rl]   {name}: {_result_line(r, K)}")
     return results
+
+
+def _result_line(r: ControllerSPV, K: int) -> str:
+    """Verified (dynamics-only) fractions at a few K and the vacuity verdict, for the console."""
+    ks = [k for k in (5, 10, 20, K) if k <= K]
+    dyn = r.dynamics_only_steps
+    parts = [
+        f"K={k}: {np.mean(r.verified_steps >= k):.3f}"
+        + ("" if dyn is None else f" ({np.mean(dyn >= k):.3f})")
+        for k in dict.fromkeys(ks)
+    ]
+    verdict = r.vacuity(K)
+    text = "verified fraction (dynamics-only) " + ", ".join(parts)
+    return text if verdict is None else f"{text}; {verdict.describe()}"

@@ -1,0 +1,275 @@
+"""Is a certificate about the controller at all? The dynamics-only line and the action widths.
+
+A state is verified for K steps when every reachable box stays safe. If the controller's action
+bound is the whole action range, that verdict is the same for every controller: it measures the
+dynamics, not the network. Two diagnostics tell a user when that happens:
+
+* the *dynamics-only* reach: the task's sound interval step with the action box set to the full
+  controller-output range [-1, 1] at every step (no network; the coupled step needs a
+  controller and does not apply; state splitting does). Its verified fraction is what ANY
+  controller whose output stays in [-1, 1] gets from the same interval dynamics, so a
+  certificate is *vacuous* when it does not rise above it (`vacuity`, rule below);
+* at the initial point states, CROWN's action width (upper - lower of controller(generator(s, z))
+  over the latent box, and the image eps when set) against the *sampled* width (max - min of the
+  controller's output over `WIDTH_SAMPLES` latents: box corners and uniform draws). Widths are in
+  controller-output units (the full range is 2), the max over action dimensions per state. The
+  sampled width is a lower estimate of the true range (it leaves out the image eps); a CROWN
+  width far above it is relaxation looseness, a sampled width near 2 means the images
+  themselves carry little state information.
+
+Vacuity rule: with gain(K) = verified(K) - dynamics_only(K) for K = 0..K_max, a certificate is
+vacuous when max_K gain(K) <= `VACUOUS_TOLERANCE` (0.01, an absolute fraction of the N states);
+otherwise it is reported as max_K gain(K) and the first K that attains it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from spvt_rl.tasks.base import Task
+from spvt_rl.verify.reach import action_bounds
+from spvt_rl.verify.split import DEFAULT_MAX_PIECES, check_split, merge_pieces, split_boxes
+
+VACUOUS_TOLERANCE = 0.01
+WIDTH_SAMPLES = 64
+FULL_OUTPUT_WIDTH = 2.0
+VACUOUS_TEXT = (
+    "vacuous: this certificate is what any action gets; it does not depend on the controller"
+)
+_SAMPLED_IMAGES_PER_BATCH = 4096
+
+
+# ---- the dynamics-only reach -------------------------------------------------------------------
+@dataclass
+class DynamicsOnlyReach:
+    """State boxes [K+1, B, state_dim] when every step may take any action in [-1, 1], and the
+    verified-step count per sample [B] (same convention as `ReachResult`; unsafe boxes freeze)."""
+
+    lower: Tensor
+    upper: Tensor
+    verified_steps: Tensor
+
+
+def full_action_box(task: Task, n: int, like: Tensor) -> tuple[Tensor, Tensor]:
+    """The whole controller-output range [-1, 1]^action_dim for n samples."""
+    hi = like.new_ones(n, task.action_dim)
+    return -hi, hi
+
+
+def dynamics_only_step(
+    task: Task, lo: Tensor, hi: Tensor, widths: Tensor | None, max_pieces: int
+) -> tuple[Tensor, Tensor]:
+    """Next state box under any action in the full range, on a grid of pieces when `widths`."""
+    if widths is None:
+        return task.step_bounds(lo, hi, *full_action_box(task, lo.shape[0], lo))
+    p_lo, p_hi, owner = split_boxes(lo, hi, widths, max_pieces)
+    n_lo, n_hi = task.step_bounds(p_lo, p_hi, *full_action_box(task, p_lo.shape[0], p_lo))
+    return merge_pieces(n_lo, n_hi, owner, lo.shape[0])
+
+
+def _safe_rows(task: Task, lo: Tensor, hi: Tensor) -> Tensor:
+    finite = torch.isfinite(lo).all(dim=1) & torch.isfinite(hi).all(dim=1)
+    return task.box_is_safe(lo, hi) & finite
+
+
+def dynamics_only_reach(
+    task: Task,
+    s0_lo: Tensor,
+    s0_hi: Tensor,
+    K: int,
+    *,
+    split_widths: Sequence[float | None] | None = None,
+    max_pieces: int = DEFAULT_MAX_PIECES,
+) -> DynamicsOnlyReach:
+    """K steps of sound boxes from [s0_lo, s0_hi] with the action box the full range."""
+    widths = check_split(split_widths, task.state_dim, max_pieces)
+    lo, hi = s0_lo, s0_hi
+    active = _safe_rows(task, lo, hi)
+    steps = torch.where(active, 0, -1).to(torch.long)
+    los, his = [lo], [hi]
+    with torch.no_grad():
+        for k in range(int(K)):
+            idx = active.nonzero(as_tuple=True)[0]
+            if idx.numel():
+                n_lo, n_hi = dynamics_only_step(
+                    task, lo.index_select(0, idx), hi.index_select(0, idx), widths, max_pieces
+                )
+                ok = _safe_rows(task, n_lo, n_hi)
+                lo, hi = lo.index_copy(0, idx, n_lo), hi.index_copy(0, idx, n_hi)
+                steps[idx[ok]] = k + 1
+                active[idx[~ok]] = False
+            los.append(lo)
+            his.append(hi)
+    return DynamicsOnlyReach(torch.stack(los), torch.stack(his), steps)
+
+
+def dynamics_only_steps(
+    task: Task, states: Tensor, K: int, reach_options: Mapping[str, Any] | None = None
+) -> np.ndarray:
+    """Verified-step counts [N] of point initial states under any action (`reach_options`:
+    the run's split_widths / max_pieces; other reach options do not apply)."""
+    opts = dict(reach_options or {})
+    result = dynamics_only_reach(
+        task, states, states, K,
+        split_widths=opts.get("split_widths"),
+        max_pieces=int(opts.get("max_pieces", DEFAULT_MAX_PIECES)),
+    )  # fmt: skip
+    return result.verified_steps.cpu().numpy()
+
+
+# ---- action widths at the initial states -------------------------------------------------------
+@dataclass
+class ActionWidths:
+    """Per state [N]: CROWN's action width and the sampled width, max over action dimensions."""
+
+    crown: np.ndarray
+    sampled: np.ndarray
+    samples: int
+
+    def summary(self) -> dict[str, float | int | str]:
+        """Median and 90th percentile of both widths (JSON-ready)."""
+        return {
+            "crown_width_median": float(np.median(self.crown)),
+            "crown_width_p90": float(np.percentile(self.crown, 90)),
+            "sampled_width_median": float(np.median(self.sampled)),
+            "sampled_width_p90": float(np.percentile(self.sampled, 90)),
+            "latent_samples": int(self.samples),
+            "aggregation": "max over action dimensions, controller-output units (full range 2)",
+        }
+
+
+def latent_samples(
+    task: Task, n: int, seed: int, dtype: torch.dtype, device: torch.device
+) -> Tensor:
+    """n latents [n, latent_dim]: half box corners (all of them when there are that few), the
+    rest uniform in the box."""
+    gen = torch.Generator().manual_seed(int(seed))
+    dim, bound = task.latent_dim, float(task.latent_bound)
+    n_corners = min(n // 2, 2**dim) if dim < 31 else n // 2
+    if n_corners == 2**dim:
+        bits = (torch.arange(n_corners)[:, None] >> torch.arange(dim)) & 1
+        corners = bits.to(torch.float64) * 2 - 1
+    else:
+        corners = torch.randint(0, 2, (n_corners, dim), generator=gen).to(torch.float64) * 2 - 1
+    uniform = torch.rand(n - n_corners, dim, generator=gen, dtype=torch.float64) * 2 - 1
+    return (torch.cat([corners, uniform]) * bound).to(device=device, dtype=dtype)
+
+
+def sampled_action_width(
+    generator: nn.Module, controller: nn.Module, task: Task, states: Tensor, latents: Tensor
+) -> Tensor:
+    """max - min of controller(generator(z, condition(s))) over the given latents, [N, a]."""
+    m = latents.shape[0]
+    per_batch = max(1, _SAMPLED_IMAGES_PER_BATCH // m)
+    out = []
+    with torch.no_grad():
+        for i in range(0, states.shape[0], per_batch):
+            cond = task.condition(states[i : i + per_batch])
+            b = cond.shape[0]
+            z = latents.repeat(b, 1)
+            c = cond.repeat_interleave(m, dim=0)
+            a = controller(generator(z, c)).reshape(b, m, -1)
+            out.append(a.amax(dim=1) - a.amin(dim=1))
+    return torch.cat(out)
+
+
+def crown_action_width(
+    generator: nn.Module,
+    controller: nn.Module,
+    task: Task,
+    states: Tensor,
+    method: str,
+    image_eps: float = 0.0,
+    chunk_size: int = 500,
+    bound_options: Mapping[str, Any] | None = None,
+) -> Tensor:
+    """The bound method's action width at the point states over the latent box, [N, a]."""
+    out = []
+    with torch.no_grad():
+        for i in range(0, states.shape[0], max(int(chunk_size), 1)):
+            s = states[i : i + chunk_size]
+            a_lo, a_hi = action_bounds(
+                generator, controller, task, s, s, method, image_eps, **dict(bound_options or {})
+            )
+            out.append(a_hi - a_lo)
+    return torch.cat(out)
+
+
+def action_widths(
+    generator: nn.Module,
+    controller: nn.Module,
+    task: Task,
+    states: Tensor,
+    method: str,
+    *,
+    image_eps: float = 0.0,
+    chunk_size: int = 500,
+    bound_options: Mapping[str, Any] | None = None,
+    samples: int = WIDTH_SAMPLES,
+    seed: int = 0,
+) -> ActionWidths:
+    """CROWN and sampled action widths at the point states (models in dtype/device, eval)."""
+    crown = crown_action_width(
+        generator, controller, task, states, method, image_eps, chunk_size, bound_options
+    )
+    latents = latent_samples(task, samples, seed, states.dtype, states.device)
+    sampled = sampled_action_width(generator, controller, task, states, latents)
+    return ActionWidths(
+        crown=crown.amax(dim=1).cpu().numpy(),
+        sampled=sampled.amax(dim=1).cpu().numpy(),
+        samples=int(samples),
+    )
+
+
+# ---- the verdict -------------------------------------------------------------------------------
+@dataclass
+class Vacuity:
+    """max_K (verified - dynamics_only), the first K attaining it, and whether that is within
+    `tolerance` (the certificate is then vacuous)."""
+
+    vacuous: bool
+    max_gain: float
+    max_gain_k: int
+    tolerance: float = VACUOUS_TOLERANCE
+
+    def describe(self) -> str:
+        """One sentence for the reports."""
+        if self.vacuous:
+            return (
+                f"{VACUOUS_TEXT} (verified - dynamics-only <= {self.tolerance:g} at every K; "
+                f"largest {self.max_gain:+.3f} at K = {self.max_gain_k})"
+            )
+        return (
+            f"informative: up to {self.max_gain:.3f} above the dynamics-only line "
+            f"(max over K of verified - dynamics-only, at K = {self.max_gain_k})"
+        )
+
+    def as_dict(self) -> dict[str, float | int | bool]:
+        return {
+            "vacuous": self.vacuous,
+            "max_gain_over_dynamics_only": self.max_gain,
+            "max_gain_k": self.max_gain_k,
+            "vacuity_tolerance": self.tolerance,
+        }
+
+
+def vacuity(
+    verified_fraction: Sequence[float] | np.ndarray,
+    dynamics_only_fraction: Sequence[float] | np.ndarray,
+    tolerance: float = VACUOUS_TOLERANCE,
+) -> Vacuity:
+    """Apply the module's vacuity rule to two curves over K = 0..K_max."""
+    verified = np.asarray(verified_fraction, dtype=float)
+    dyn = np.asarray(dynamics_only_fraction, dtype=float)
+    if verified.shape != dyn.shape or verified.ndim != 1 or verified.size == 0:
+        raise ValueError(f"curves must be 1-D of one length, got {verified.shape}, {dyn.shape}")
+    gain = verified - dyn
+    k = int(np.argmax(gain))
+    best = float(gain[k])
+    return Vacuity(bool(best <= tolerance + 1e-12), best, k, float(tolerance))
