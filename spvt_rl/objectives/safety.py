@@ -35,7 +35,7 @@ from torchrl.objectives import LossModule
 
 from spvt_rl.models.closed_loop import PerceptionController
 from spvt_rl.tasks.base import Task
-from spvt_rl.verify.reach import next_box, normalise_method, step_inputs
+from spvt_rl.verify.reach import check_controller_output, next_box, normalise_method, step_inputs
 
 
 def frozen_copy(module: nn.Module) -> nn.Module:
@@ -107,6 +107,7 @@ class SafetyLoss(LossModule):
         coupled: bool = True,
     ) -> None:
         super().__init__()
+        check_controller_output(controller, task)  # the loss assumes outputs in [-1, 1] too
         self.generator = frozen_copy(generator)
         self.controller = controller
         self.task = task

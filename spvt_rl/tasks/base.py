@@ -42,6 +42,9 @@ class Task(ABC):
     latent_bound: float = 1.0
     episode_length: int = 200
     safety_beta: Tensor
+    # the controller-output range the actions are defined on (see the conventions above);
+    # verification refuses a controller whose output is not bounded to it
+    output_range: tuple[float, float] = (-1.0, 1.0)
 
     # ---- sizes -------------------------------------------------------------------------------
     @property

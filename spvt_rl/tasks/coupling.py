@@ -10,8 +10,11 @@ a's linear dependence on psi until it concretises, and
     psi' = k y + g (tan(phi) - phi),   phi = max_steer * a,
 
 where tan(phi) - phi is increasing on (-pi/2, pi/2), so its range comes from the ends of the
-steering box. The result is intersected with the plain interval step: never looser, still
-sound. d' does not depend on the action and keeps its interval update.
+steering box. That argument needs the whole steering box inside (-pi/2, pi/2): a row whose box
+leaves it (a controller output outside the range the task maps to its steering, e.g. no final
+tanh) takes the plain interval step, whose tan is sound across the asymptote. Otherwise the
+result is intersected with the plain interval step: never looser, still sound. d' does not
+depend on the action and keeps its interval update.
 """
 
 from __future__ import annotations
@@ -51,17 +54,20 @@ class HeadingCoupledStep:
         self, lo: Tensor, hi: Tensor, a_lo: Tensor, a_hi: Tensor, y_lo: Tensor, y_hi: Tensor
     ) -> tuple[Tensor, Tensor]:
         """Next state box from the action box and the bounds [y_lo, y_hi] ([B, 1]) of
-        a + psi / k over the same state and latent box."""
+        a + psi / k over the same state and latent box. Rows whose steering box leaves
+        (-pi/2, pi/2) get the plain interval step (see the module docstring)."""
         n_lo, n_hi = self.step_bounds(lo, hi, a_lo, a_hi)
         g = self.dynamics.turn_gain
         linear = iv.scale(Interval(y_lo[:, 0], y_hi[:, 0]), self._coupling_gain)
-        phi_lo = a_lo[:, 0] * self.max_steer
-        phi_hi = a_hi[:, 0] * self.max_steer
-        at_lo = iv.tan(Interval(phi_lo, phi_lo)) - Interval(phi_lo, phi_lo)
-        at_hi = iv.tan(Interval(phi_hi, phi_hi)) - Interval(phi_hi, phi_hi)
+        phi = iv.scale(Interval(a_lo[:, 0], a_hi[:, 0]), self.max_steer)  # outward rounded
+        # tan(phi) - phi is increasing only on one branch: the whole box must lie in it
+        # (NaN compares False, so such rows fall back as well)
+        monotone = (phi.lo > -0.5 * math.pi) & (phi.hi < 0.5 * math.pi)
+        at_lo = iv.tan(Interval(phi.lo, phi.lo)) - Interval(phi.lo, phi.lo)
+        at_hi = iv.tan(Interval(phi.hi, phi.hi)) - Interval(phi.hi, phi.hi)
         psi = linear + iv.scale(Interval(at_lo.lo, at_hi.hi), g)
-        psi_lo = torch.maximum(n_lo[:, 1], psi.lo)
-        psi_hi = torch.minimum(n_hi[:, 1], psi.hi)
+        psi_lo = torch.where(monotone, torch.maximum(n_lo[:, 1], psi.lo), n_lo[:, 1])
+        psi_hi = torch.where(monotone, torch.minimum(n_hi[:, 1], psi.hi), n_hi[:, 1])
         return (
             torch.cat([n_lo[:, :1], psi_lo[:, None], n_lo[:, 2:]], dim=1),
             torch.cat([n_hi[:, :1], psi_hi[:, None], n_hi[:, 2:]], dim=1),

@@ -35,6 +35,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
+import torch.fx as fx
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from spvt_rl.models.closed_loop import PerceptionController
@@ -92,6 +94,112 @@ def _check_eval_mode(*modules: nn.Module) -> None:
                     "reach needs BatchNorm in eval mode (running statistics) for sound, "
                     "batch-independent bounds; call .eval() on the generator and controller"
                 )
+
+
+# ops that only move values around: the output range is that of their input
+_SHAPE_MODULES = (nn.Flatten, nn.Unflatten, nn.Identity)
+_SHAPE_FUNCTIONS = (torch.flatten, torch.reshape, torch.squeeze, torch.unsqueeze)
+_SHAPE_METHODS = ("view", "reshape", "flatten", "squeeze", "unsqueeze", "contiguous")
+_SQUASH_MODULES: dict[type[nn.Module], tuple[float, float]] = {
+    nn.Tanh: (-1.0, 1.0),
+    nn.Sigmoid: (0.0, 1.0),
+}
+_SQUASH_FUNCTIONS: dict[Any, tuple[float, float]] = {
+    torch.tanh: (-1.0, 1.0),
+    F.tanh: (-1.0, 1.0),
+    torch.sigmoid: (0.0, 1.0),
+    F.sigmoid: (0.0, 1.0),
+}
+_SQUASH_METHODS = {"tanh": (-1.0, 1.0), "sigmoid": (0.0, 1.0)}
+
+
+def _clamp_range(node: fx.Node) -> tuple[float, float] | None:
+    """(min, max) of a clamp/clip/hardtanh node with two constant limits, else None."""
+    args, kwargs = list(node.args[1:]), dict(node.kwargs)
+    is_hardtanh = node.target is F.hardtanh
+    names = ("min_val", "max_val") if is_hardtanh else ("min", "max")
+    limits = [kwargs.get(n, args[i] if i < len(args) else None) for i, n in enumerate(names)]
+    if is_hardtanh:  # F.hardtanh's defaults are -1 and 1
+        limits = [-1.0 if limits[0] is None else limits[0], 1.0 if limits[1] is None else limits[1]]
+    if not all(isinstance(v, (int, float)) for v in limits):
+        return None
+    return float(limits[0]), float(limits[1])
+
+
+def controller_output_range(controller: nn.Module) -> tuple[tuple[float, float] | None, str]:
+    """The range the controller's output lies in by construction, and what decided it.
+
+    Read off the traced graph: the last operation before the output (shape ops skipped) must be
+    a squashing one, tanh [-1, 1], sigmoid [0, 1] or a clamp/hardtanh with constant limits.
+    (None, reason) when it is anything else (e.g. a final Linear: unbounded)."""
+    try:
+        graph = fx.symbolic_trace(controller).graph
+    except Exception as err:  # fx raises many types; say what failed
+        return None, f"torch.fx could not trace it ({type(err).__name__}: {err})"
+    out = next(n for n in graph.nodes if n.op == "output")
+    node = out.args[0]
+    while isinstance(node, fx.Node):
+        where = f"{node.op} {node.target}"
+        if node.op == "call_module":
+            sub = controller.get_submodule(str(node.target))
+            where = f"{type(sub).__name__} ({node.target})"
+            if isinstance(sub, _SHAPE_MODULES):
+                node = node.args[0]
+                continue
+            if isinstance(sub, nn.Hardtanh):
+                return (float(sub.min_val), float(sub.max_val)), f"final {where}"
+            for kind, bounds in _SQUASH_MODULES.items():
+                if isinstance(sub, kind):
+                    return bounds, f"final {where}"
+        elif node.op == "call_function":
+            where = getattr(node.target, "__name__", str(node.target))
+            if node.target in _SQUASH_FUNCTIONS:
+                return _SQUASH_FUNCTIONS[node.target], f"final {where}"
+            if node.target in (torch.clamp, torch.clip, F.hardtanh):
+                limits = _clamp_range(node)
+                if limits is not None:
+                    return limits, f"final {where}"
+            if node.target in _SHAPE_FUNCTIONS:
+                node = node.args[0]
+                continue
+        elif node.op == "call_method":
+            where = f".{node.target}()"
+            if node.target in _SQUASH_METHODS:
+                return _SQUASH_METHODS[str(node.target)], f"final {where}"
+            if node.target in ("clamp", "clip"):
+                limits = _clamp_range(node)
+                if limits is not None:
+                    return limits, f"final {where}"
+            if node.target in _SHAPE_METHODS:
+                node = node.args[0]
+                continue
+        elif node.op == "placeholder":
+            where = "its input (no layer at all)"
+        return None, f"its last operation is {where}, which does not bound its output"
+    return None, "it does not return a single tensor"
+
+
+def check_controller_output(controller: nn.Module, task: Task, name: str | None = None) -> None:
+    """Refuse a controller whose output is not bounded to the task's controller-output range.
+
+    The task's dynamics take outputs in `task.output_range` ([-1, 1]) and the deployed loop
+    clips to it (the env); bounds on an unbounded output would certify another system (and
+    the coupled step's monotonicity argument would not hold)."""
+    low, high = task.output_range
+    bounds, reason = controller_output_range(controller)
+    label = f"controller {name!r}" if name else "the controller"
+    label += f" ({type(controller).__name__})"
+    if bounds is None:
+        raise ValueError(
+            f"{label} is not bounded to the action range [{low:g}, {high:g}] of task "
+            f"{task.name!r}: {reason}. The task maps outputs in that range to its actions; end "
+            "the controller with nn.Tanh() (or a clamp to that range)"
+        )
+    if bounds[0] < low or bounds[1] > high:
+        raise ValueError(
+            f"{label} outputs values in [{bounds[0]:g}, {bounds[1]:g}] ({reason}), outside the "
+            f"action range [{low:g}, {high:g}] of task {task.name!r}; end it with nn.Tanh()"
+        )
 
 
 def action_bounds(
@@ -238,6 +346,7 @@ def reach(
     step (progress bars)."""
     _check_inputs(task, s0_lo, s0_hi, K)
     _check_eval_mode(generator, controller)
+    check_controller_output(controller, task)
     method = normalise_method(method)
     split = check_split(split_widths, task.state_dim, max_pieces)
     with torch.set_grad_enabled(keep_graph and torch.is_grad_enabled()):
