@@ -149,6 +149,8 @@ def generator_arch(
     }
     if g["kind"] == "mlp":
         return {"kind": "mlp_generator", **common, "hidden": [int(h) for h in g["hidden"]]}
+    if g["kind"] == "additive":
+        return {"kind": "additive_generator", **common, "hidden": [int(h) for h in g["hidden"]]}
     if g["kind"] == "cnn":
         return {
             "kind": "cnn_generator",
@@ -158,7 +160,7 @@ def generator_arch(
             "n_res_blocks": int(g["n_res_blocks"]),
             "n_upsample": int(g["n_upsample"]),
         }
-    raise ValueError(f"generator.kind={g['kind']!r} has no cGAN trainer (mlp or cnn)")
+    raise ValueError(f"generator.kind={g['kind']!r} has no cGAN trainer (mlp, additive or cnn)")
 
 
 def _init_generator(module: nn.Module, init: str) -> nn.Module:

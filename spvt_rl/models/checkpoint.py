@@ -17,13 +17,14 @@ from torch import nn
 
 from spvt_rl.models.cnn_generator import CNNGenerator
 from spvt_rl.models.controller import MLPController
-from spvt_rl.models.generator import MLPGenerator
+from spvt_rl.models.generator import AdditiveLatentGenerator, MLPGenerator
 
 FORMAT = "spvt-rl/1"
 
 _BUILDERS: dict[str, Callable[..., nn.Module]] = {
     "mlp_generator": MLPGenerator,
     "cnn_generator": CNNGenerator,
+    "additive_generator": AdditiveLatentGenerator,
     "mlp_controller": MLPController,
 }
 

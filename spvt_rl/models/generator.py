@@ -52,3 +52,55 @@ class MLPGenerator(nn.Module):
     def forward(self, z: Tensor, condition: Tensor) -> Tensor:
         x = torch.cat([z, condition * self.condition_scale], dim=1)
         return self.model(x).view(-1, *self.image_shape)
+
+
+class AdditiveLatentGenerator(nn.Module):
+    """Verification-friendly cGAN generator: g(z, s) = tanh(MLP(s)) + W z.
+
+    The state decides the scene through a ReLU MLP with a Tanh output; the latent (the
+    perceptual environment's variation) enters *affinely*, through one linear map W shared by
+    all states. For a fixed state the image is then exactly affine in z, so a linear bound
+    (CROWN) on controller(g(s, z)) keeps the whole dependence on z through the generator
+    without any relaxation, and the controller's first layer sees W1 W z exactly: a controller
+    that is insensitive to the nuisance directions (W1 W small) gets a tight certificate. The
+    price is expressiveness: z can only add a state-independent pattern (brightness, haze and
+    texture shifts). Layers: `scene` (the state MLP) and `latent` (W, no bias).
+    """
+
+    def __init__(
+        self,
+        latent_dim: int,
+        condition_dim: int,
+        image_shape: Sequence[int],
+        hidden: Sequence[int] = (256, 256),
+        condition_scale: Sequence[float] | None = None,
+    ) -> None:
+        super().__init__()
+        self.latent_dim = int(latent_dim)
+        self.condition_dim = int(condition_dim)
+        self.image_shape = tuple(int(x) for x in image_shape)
+        out_dim = 1
+        for x in self.image_shape:
+            out_dim *= x
+        layers: list[nn.Module] = []
+        width = self.condition_dim
+        for h in hidden:
+            layers += [nn.Linear(width, int(h)), nn.ReLU()]
+            width = int(h)
+        layers += [nn.Linear(width, out_dim), nn.Tanh()]
+        self.scene = nn.Sequential(*layers)
+        self.latent = nn.Linear(self.latent_dim, out_dim, bias=False)
+        scale = (
+            torch.ones(self.condition_dim)
+            if condition_scale is None
+            else torch.tensor([float(x) for x in condition_scale])
+        )
+        if scale.shape != (self.condition_dim,):
+            raise ValueError(
+                f"condition_scale has {scale.numel()} entries, expected {self.condition_dim}"
+            )
+        self.register_buffer("condition_scale", scale)
+
+    def forward(self, z: Tensor, condition: Tensor) -> Tensor:
+        image = self.scene(condition * self.condition_scale) + self.latent(z)
+        return image.view(-1, *self.image_shape)
