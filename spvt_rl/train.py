@@ -285,10 +285,12 @@ def build_trainer(
     raise ValueError(f"unknown trainer.kind {kind!r}; choose supervised or ppo")
 
 
-def _table(curves: Mapping[str, Any], k_max: int, delta: float) -> dict[str, dict[str, float]]:
+def _table(curves: Mapping[str, Any], k_max: int, delta: float) -> dict[str, dict[str, Any]]:
+    """results.json fields per controller: verified, Hoeffding, dynamics-only and vacuity."""
     from spvt_rl.verify import stats
+    from spvt_rl.verify.report import vacuity_fields
 
-    out: dict[str, dict[str, float]] = {}
+    out: dict[str, dict[str, Any]] = {}
     for name, r in curves.items():
         steps = np.asarray(r.verified_steps)
         row = {}
@@ -296,7 +298,7 @@ def _table(curves: Mapping[str, Any], k_max: int, delta: float) -> dict[str, dic
             frac = float(np.mean(steps >= k))
             row[f"verified_K{k}"] = frac
             row[f"hoeffding_lb_K{k}"] = float(stats.hoeffding_lb(frac, steps.size, delta))
-        out[name] = row
+        out[name] = {**row, **vacuity_fields(r, k_max, delta)}
     return out
 
 

@@ -234,10 +234,26 @@ def spv_summary(results: Mapping[str, ControllerSPV], k_max: int, delta: float) 
     }
 
 
-def informativeness_lines(verdicts: Mapping[str, Any]) -> list[str]:
+def vacuity_fields(r: ControllerSPV, k_max: int, delta: float) -> dict[str, Any]:
+    """Flat JSON fields for one controller (train's results.json): dynamics-only fraction and
+    Hoeffding bound at K = 5, 10, 15, 20, 50 and k_max, the vacuity verdict, the widths."""
+    out: dict[str, Any] = {}
+    verdict = r.vacuity(k_max)
+    if verdict is not None:
+        table = r.curve(k_max, delta)
+        for k in sorted({*(k for k in TABLE_KS if k <= k_max), k_max}):
+            out[f"dynamics_only_K{k}"] = float(table["dynamics_only_fraction"][k])
+            out[f"dynamics_only_hoeffding_lb_K{k}"] = float(table["dynamics_only_hoeffding_lb"][k])
+        out.update(verdict.as_dict())
+    if r.widths is not None:
+        out.update({k: v for k, v in r.widths.summary().items() if k != "aggregation"})
+    return out
+
+
+def informativeness_lines(verdicts: Mapping[str, Any], level: int = 2) -> list[str]:
     """Markdown for `spv_summary`: the dynamics-only line, each controller's verdict and its
-    action widths (summary.md and the pipeline report)."""
-    lines = ["## Does the certificate depend on the controller?", ""]
+    action widths (summary.md and, one heading `level` down, the pipeline report)."""
+    lines = [f"{'#' * level} Does the certificate depend on the controller?", ""]
     dyn = verdicts.get("dynamics_only")
     if dyn is None:
         return [*lines, "_The dynamics-only curve was not computed in this run._", ""]

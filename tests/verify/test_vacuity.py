@@ -1,0 +1,182 @@
+"""The dynamics-only line and the action widths: sound, below every controller, and reported."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from spvt_rl.models.controller import MLPController
+from spvt_rl.verify.command import run_spv
+from spvt_rl.verify.reach import reach
+from spvt_rl.verify.report import SUMMARY_JSON, ControllerSPV, read_curve_csv, write_spv_report
+from spvt_rl.verify.vacuity import (
+    VACUOUS_TEXT,
+    action_widths,
+    dynamics_only_reach,
+    dynamics_only_steps,
+    latent_samples,
+    vacuity,
+)
+
+F64 = torch.float64
+SPLIT = [0.05, 0.004]  # (d, psi) pieces for the toy lane task
+
+
+def _states(task, n, seed=0):
+    return task.sample_initial_states(n, torch.Generator().manual_seed(seed)).to(F64)
+
+
+def constant_controller(task, value: float = 0.3) -> MLPController:
+    """An image-blind controller: zero weights, so its output is tanh(value) for every image."""
+    ctrl = MLPController(task.image_shape, task.action_dim, hidden=())
+    with torch.no_grad():
+        ctrl.network[0].weight.zero_()
+        ctrl.network[0].bias.fill_(value)
+    return ctrl.to(F64).eval()
+
+
+def bang_bang(steered_models):
+    """Steering +-1 set by the latent alone, a = tanh(~1000 tanh(sum z)): the action bound over
+    the latent box is the whole range [-1, 1], so the certificate is the dynamics-only one."""
+    gen, ctrl = steered_models
+    with torch.no_grad():
+        ctrl.network[0].weight.fill_(1000.0 / 16)
+    return gen, ctrl
+
+
+@pytest.mark.parametrize("split", [None, SPLIT], ids=["unsplit", "split"])
+def test_dynamics_only_boxes_contain_rollouts_with_any_action(toy_task, split):
+    K, m = 12, 64
+    centre = _states(toy_task, 6, seed=1)
+    radius = torch.tensor([0.05, 0.01], dtype=F64)
+    lo, hi = centre - radius, centre + radius
+    result = dynamics_only_reach(toy_task, lo, hi, K, split_widths=split, max_pieces=8)
+    g = torch.Generator().manual_seed(2)
+    t = torch.rand(m, *lo.shape, generator=g, dtype=F64)
+    t[: m // 4] = t[: m // 4].round()  # corners of the initial box
+    s = (lo + t * (hi - lo)).reshape(-1, 2)
+    last = (result.verified_steps + 1).clamp(max=K)  # the boxes that were computed
+    for k in range(K + 1):
+        s_k = s.view(m, *lo.shape)
+        computed = k <= last
+        inside = (s_k >= result.lower[k] - 1e-12) & (s_k <= result.upper[k] + 1e-12)
+        assert inside.all(dim=2).all(dim=0)[computed].all(), f"step {k}"
+        a = torch.rand(s.shape[0], 1, generator=g, dtype=F64) * 2 - 1
+        a[: s.shape[0] // 2] = torch.sign(a[: s.shape[0] // 2])  # extreme steering too
+        s = toy_task.step(s, a)
+    # the states verified for K steps are those whose every box stayed safe
+    assert (result.verified_steps >= 0).any() and (result.verified_steps < K).any()
+
+
+@pytest.mark.parametrize("split", [None, SPLIT], ids=["unsplit", "split"])
+def test_any_controller_verifies_at_least_the_dynamics_only_states(
+    toy_task, toy_models, steered_models, split
+):
+    states = _states(toy_task, 60)
+    K = 20
+    options = {} if split is None else {"split_widths": split, "max_pieces": 8}
+    dyn = dynamics_only_steps(toy_task, states, K, options)
+    assert 0 < (dyn >= 10).mean() < 1  # a line that neither sits at 0 nor at 1
+    gen, ctrl = toy_models
+    for g, c in ((gen, ctrl), (gen, constant_controller(toy_task)), steered_models):
+        steps = reach(g, c, toy_task, states, states, K, "crown", **options).verified_steps
+        assert (steps.numpy() >= dyn).all()
+
+
+def test_image_blind_controller_has_zero_width(toy_task, toy_models):
+    gen, _ = toy_models
+    states = _states(toy_task, 20)
+    w = action_widths(gen, constant_controller(toy_task), toy_task, states, "crown")
+    assert np.abs(w.crown).max() <= 1e-12 and np.abs(w.sampled).max() == 0.0
+    summary = w.summary()
+    assert summary["crown_width_median"] <= 1e-12 and summary["sampled_width_p90"] == 0.0
+
+
+def test_bound_width_contains_the_sampled_width(toy_task, toy_models):
+    gen, ctrl = toy_models
+    states = _states(toy_task, 30)
+    w = action_widths(gen, ctrl, toy_task, states, "crown", samples=32)
+    assert (w.sampled > 0).all() and (w.sampled <= w.crown + 1e-12).all()
+    z = latent_samples(toy_task, 32, 0, F64, torch.device("cpu"))
+    # 2^3 corners fit in half of the samples: all of them are there, the rest lie in the box
+    assert z.shape == (32, 3) and torch.unique(z[:8], dim=0).shape[0] == 8
+    assert (z[:8].abs() == toy_task.latent_bound).all()
+    assert (z.abs() <= toy_task.latent_bound).all()
+
+
+def test_curve_column_and_summary_json_are_consistent(toy_task, toy_models, tmp_path):
+    gen, ctrl = toy_models
+    states = _states(toy_task, 40)
+    K = 15
+    controllers = {"toy": ctrl, "blind": constant_controller(toy_task)}
+    results = run_spv(gen, controllers, toy_task, states, K, "crown", tmp_path, progress=False)
+    dyn = dynamics_only_steps(toy_task, states, K)
+    rows = read_curve_csv(tmp_path / "spv_curve.csv")
+    for name in controllers:
+        assert np.array_equal(results[name].dynamics_only_steps, dyn)
+        mine = [r for r in rows if r["controller"] == name]
+        assert [r["k"] for r in mine] == list(range(K + 1))
+        for r in mine:
+            frac = float(np.mean(dyn >= r["k"]))
+            assert r["dynamics_only_fraction"] == pytest.approx(frac, abs=1e-6)
+            assert r["dynamics_only_hoeffding_lb"] <= r["dynamics_only_fraction"]
+            assert r["verified_fraction"] >= r["dynamics_only_fraction"] - 1e-9
+    verdicts = json.loads((tmp_path / SUMMARY_JSON).read_text())
+    assert verdicts["dynamics_only"]["verified_fraction"] == pytest.approx(
+        [float(np.mean(dyn >= k)) for k in range(K + 1)]
+    )
+    for name in controllers:
+        entry = verdicts["controllers"][name]
+        assert entry["vacuous"] is False and entry["max_gain_over_dynamics_only"] > 0.1
+        assert {"crown_width_median", "sampled_width_p90"} <= set(entry["action_width"])
+    summary = (tmp_path / "summary.md").read_text()
+    assert (
+        "| verified | dynamics-only |" in summary and "dynamics-only verified fraction" in summary
+    )
+    assert VACUOUS_TEXT not in summary and "above the dynamics-only line" in summary
+
+
+def test_vacuous_call_out_when_the_action_bound_is_the_whole_range(
+    toy_task, steered_models, tmp_path
+):
+    gen, ctrl = bang_bang(steered_models)
+    states = _states(toy_task, 40)
+    results = run_spv(gen, {"bang": ctrl}, toy_task, states, 15, "crown", tmp_path, progress=False)
+    r = results["bang"]
+    assert np.array_equal(r.verified_steps, r.dynamics_only_steps)  # the same curve, exactly
+    assert r.widths.summary()["crown_width_median"] == pytest.approx(2.0)
+    summary = (tmp_path / "summary.md").read_text()
+    assert f"**bang**: {VACUOUS_TEXT}" in summary
+    assert json.loads((tmp_path / SUMMARY_JSON).read_text())["controllers"]["bang"]["vacuous"]
+
+
+def test_vacuity_rule_and_report_text(tmp_path):
+    dyn = np.array([3, 1, 1, 0])
+    results = {
+        "same": ControllerSPV(dyn.copy(), None, {}, dyn),
+        "better": ControllerSPV(np.array([3, 3, 2, 0]), None, {}, dyn),
+    }
+    paths = write_spv_report(tmp_path, results, k_max=3, delta=0.05, settings={})
+    text = paths["summary"].read_text()
+    assert f"**same**: {VACUOUS_TEXT}" in text
+    assert f"**better**: {VACUOUS_TEXT}" not in text
+    # verified (1, .75, .75, .5) vs dynamics-only (1, .75, .25, .25): 0.5 at K = 2
+    assert "**better**: informative: up to 0.500 above the dynamics-only line" in text
+    assert "at K = 2)" in text
+    assert vacuity([1.0, 0.5], [1.0, 0.49]).vacuous
+    assert not vacuity([1.0, 0.5], [1.0, 0.48]).vacuous
+    with pytest.raises(ValueError, match="one length"):
+        vacuity([1.0], [1.0, 0.5])
+
+
+def test_older_curve_files_read_with_nan_dynamics_only(tmp_path):
+    path = tmp_path / "spv_curve.csv"
+    path.write_text(
+        "controller,k,verified_fraction,hoeffding_lb,clopper_pearson_lb,falsified_fraction\n"
+        "a,0,1.0,0.8,0.9,0.0\n"
+    )
+    (row,) = read_curve_csv(path)
+    assert row["verified_fraction"] == 1.0 and np.isnan(row["dynamics_only_fraction"])
