@@ -264,7 +264,7 @@ def write_report(
     if rows:
         lines += [
             "| controller | K | verified fraction | Hoeffding LB | Clopper-Pearson LB | "
-            "falsified fraction (upper bound on unsafe) |",
+            "falsified fraction (lower bound on the unsafe share) |",
             "| --- | --- | --- | --- | --- | --- |",
         ]
         for row in rows:
