@@ -104,12 +104,10 @@ def write_curve_csv(
 
 
 def plot_curves(path: Path, curves: Mapping[str, Mapping[str, np.ndarray]], title: str) -> None:
-    import matplotlib
+    from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5.5, 3.8), dpi=120)
+    fig = Figure(figsize=(5.5, 3.8), dpi=120)
+    ax = fig.subplots()
     for i, (name, c) in enumerate(curves.items()):
         color = f"C{i}"
         ax.plot(c["k"], c["hoeffding_lb"], color=color, lw=2, label=f"{name} (lower bound)")
@@ -133,7 +131,6 @@ def plot_curves(path: Path, curves: Mapping[str, Mapping[str, np.ndarray]], titl
     ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
 
 
 def dynamics_only_curve(
