@@ -134,6 +134,14 @@ def _spv_rows(path: Path) -> list[dict[str, Any]]:
     return read_curve_csv(path) if path.is_file() else []
 
 
+def _spv_verdict_lines(verify_dir: Path) -> list[str]:
+    """The verify stage's dynamics-only line, vacuity verdicts and action widths."""
+    from spvt_rl.verify.report import SUMMARY_JSON, informativeness_lines, read_spv_summary
+
+    verdicts = read_spv_summary(verify_dir / SUMMARY_JSON)
+    return [] if verdicts is None else informativeness_lines(verdicts, level=3)
+
+
 def _fmt(value: Any, digits: int = 3) -> str:
     try:
         v = float(value)
@@ -275,6 +283,7 @@ def write_report(
                     f"{_fmt(row['falsified_fraction'])} |"
                 )
         lines.append("")
+        lines += _spv_verdict_lines(out_dir / "verify")
         _image(lines, out_dir, "verify/spv_curve.png", "SPV curves")
 
     lines += ["## Run time per stage", "", "| stage | seconds |", "| --- | --- |"]
