@@ -27,6 +27,8 @@ def test_smoke_pipeline_end_to_end(tmp_path, spvt_home):
         "## Run time per stage",
     ):
         assert section in report, section
+    assert "### Does the certificate depend on the controller?" in report
+    assert "dynamics-only verified fraction" in report and "**spvt**:" in report
     # every image the report links exists
     for line in report.splitlines():
         if line.startswith("!["):

@@ -54,6 +54,11 @@ def test_train_command_writes_the_comparison(carla_reference_dir, spvt_home, tmp
     assert set(results["controllers"]) == {"anchor", "spvt"}
     spvt = results["controllers"]["spvt"]
     assert 0.0 <= spvt["verified_K5"] <= 1.0 and spvt["imitation_mse"] >= 0
+    # the final SPV reports the dynamics-only line and the vacuity verdict per controller
+    for row in results["controllers"].values():
+        assert 0.0 <= row["dynamics_only_K5"] <= 1.0 and isinstance(row["vacuous"], bool)
+        assert row["crown_width_median"] >= row["sampled_width_median"] - 1e-9
+    assert json.loads((out / "results.json").read_text())["controllers"]["spvt"]["max_gain_k"] >= 0
     # the trained controller reloads from its self-describing checkpoint
     ctrl = load_module(out / "controller.pt")
     assert sum(p.numel() for p in ctrl.parameters()) > 0
