@@ -35,7 +35,7 @@ from torch import Tensor, nn
 
 from spvt_rl.config import hydra_command, to_container
 from spvt_rl.loggers import close_logger, make_logger
-from spvt_rl.models.checkpoint import load_checkpoint, save_checkpoint
+from spvt_rl.models.checkpoint import load_checkpoint, load_state_into, save_checkpoint
 from spvt_rl.runtime import make_generator, resolve_device, resolve_dtype, seed_everything
 from spvt_rl.stages import make_stage
 from spvt_rl.tasks import make_task
@@ -128,14 +128,9 @@ def controller_arch(task: Task, anchor: nn.Module, cfg: DictConfig) -> dict[str,
 
 def load_initial_controller(controller: nn.Module, path: Path) -> None:
     """Start training from a controller checkpoint (e.g. an earlier run's controller.pt)."""
-    payload = load_checkpoint(path)
+    payload = load_checkpoint(path, "train.init controller checkpoint")
     state = payload.get("state_dict", payload)
-    try:
-        controller.load_state_dict(state, strict=True)
-    except RuntimeError as err:
-        raise ValueError(
-            f"train.init={path} does not match the anchor's architecture: {err}"
-        ) from err
+    load_state_into(controller, state, path, f"{type(controller).__name__} (the anchor's)")
     print(f"[spvt-rl] train: starting from {path} instead of the anchor")
 
 

@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
+from spvt_rl.models.checkpoint import load_state_into, read_torch_file
 from spvt_rl.models.controller import MLPController
 from spvt_rl.models.generator import MLPGenerator
 
@@ -29,20 +31,12 @@ CONTROLLER_FILE = "pid_controller.pth"
 STATES_FILE = "carla_states.pt"
 
 
-def _load(path: Path) -> dict:
-    if not path.is_file():
-        raise FileNotFoundError(f"reference file not found: {path}")
-    return torch.load(path, map_location="cpu", weights_only=True)
+def _load(path: Path) -> Any:
+    return read_torch_file(path, "reference file")
 
 
-def _load_into(module: nn.Module, state: dict, path: Path) -> None:
-    try:
-        module.load_state_dict(state, strict=True)
-    except RuntimeError as err:
-        raise ValueError(
-            f"checkpoint {path} does not match the expected architecture "
-            f"{type(module).__name__}: {err}"
-        ) from err
+def _load_into(module: nn.Module, state: Any, path: Path) -> None:
+    load_state_into(module, state, path, type(module).__name__)
 
 
 def reference_generator() -> MLPGenerator:
@@ -67,7 +61,7 @@ def load_reference_generator(path: str | Path) -> MLPGenerator:
     if path.is_dir():
         path = path / GENERATOR_FILE
     payload = _load(path)
-    state = payload.get("generator_state_dict", payload)
+    state = payload.get("generator_state_dict", payload) if isinstance(payload, dict) else payload
     gen = reference_generator()
     # The release stores only the Sequential's weights; our buffer keeps its own value.
     state = dict(state)

@@ -60,6 +60,12 @@ class Task(ABC):
         """States for the image dataset (the data range); the initial distribution by default."""
         return self.sample_initial_states(n, generator)
 
+    def initial_state_bounds(self) -> tuple[Tensor, Tensor] | None:
+        """A box [state_dim] x 2 (SI) holding the support of the initial distribution D, or None
+        when the task does not know one. User-given initial states outside it are refused: the
+        SPV lower bound is a statement about states drawn from D."""
+        return None
+
     def latent_box(
         self, n: int, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32
     ) -> tuple[Tensor, Tensor]:

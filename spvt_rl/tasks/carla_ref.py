@@ -84,6 +84,10 @@ class CarlaReferenceTask(HeadingCoupledStep, Task):
         idx = torch.randint(0, self._states.shape[0], (int(n),), generator=generator)
         return self._states[idx].clone()
 
+    def initial_state_bounds(self) -> tuple[Tensor, Tensor]:
+        """The bounding box of the authors' states."""
+        return self._states.min(dim=0).values, self._states.max(dim=0).values
+
     # ---- generator condition -----------------------------------------------------------------
     def condition(self, s: Tensor) -> Tensor:
         return s[:, :2]

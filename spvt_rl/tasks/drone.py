@@ -112,6 +112,10 @@ class DroneTask(Task):
         u = 2.0 * torch.rand(n, 12, generator=generator) - 1.0
         return self._centre() + u * self.initial_half_width
 
+    def initial_state_bounds(self) -> tuple[Tensor, Tensor]:
+        """The initial box around the hover state."""
+        return self._centre() - self.initial_half_width, self._centre() + self.initial_half_width
+
     def sample_data_states(self, n: int, generator: torch.Generator) -> Tensor:
         near = n // 2
         u = 2.0 * torch.rand(near, 12, generator=generator) - 1.0

@@ -97,6 +97,13 @@ class PathFollowingTask(HeadingCoupledStep, Task):
     def sample_data_states(self, n: int, generator: torch.Generator) -> Tensor:
         return self._uniform_states(n, generator, self.data_d_range, self.data_psi_range)
 
+    def initial_state_bounds(self) -> tuple[Tensor, Tensor]:
+        """d_range x psi_range, context dims (one-hot) in [0, 1]."""
+        n_context = len(self.context_names)
+        lo = torch.tensor([self.d_range[0], self.psi_range[0], *([0.0] * n_context)])
+        hi = torch.tensor([self.d_range[1], self.psi_range[1], *([1.0] * n_context)])
+        return lo, hi
+
     # ---- generator condition -----------------------------------------------------------------
     def condition(self, s: Tensor) -> Tensor:
         return s

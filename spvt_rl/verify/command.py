@@ -29,7 +29,12 @@ from spvt_rl.runtime import make_generator, resolve_device, resolve_dtype
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
 from spvt_rl.verify.falsify import SoundnessError, check_disjoint, falsify
-from spvt_rl.verify.reach import normalise_method, reach
+from spvt_rl.verify.reach import (
+    check_controller_output,
+    check_model_shapes,
+    normalise_method,
+    reach,
+)
 from spvt_rl.verify.report import ControllerSPV, write_spv_report
 from spvt_rl.verify.split import DEFAULT_MAX_PIECES
 from spvt_rl.verify.vacuity import action_widths, dynamics_only_steps
@@ -49,6 +54,7 @@ def load_models(cfg: DictConfig, task: Task, need_anchor: bool = True):
     generator = load_generator_file(path, task) if path else task.pretrained_generator()
     if generator is None:
         generator = _stage_function("spvt_rl.fit_generator", "ensure_generator")(cfg)
+    check_model_shapes(task, generator, generator_name=str(path) if path else None)
     anchor = None
     if need_anchor:
         anchor = task.pretrained_anchor()
@@ -177,6 +183,9 @@ def parse_controller_specs(specs: Sequence[str] | None) -> list[tuple[str, str |
 def load_controllers(
     cfg: DictConfig, task: Task, specs: Sequence[str] | None, anchor: nn.Module | None
 ) -> dict[str, nn.Module]:
+    """Controllers by name (see `parse_controller_specs`), each checked against the task
+    before any heavy work: its checkpoint, its input and output shapes, and an output bounded
+    to the task's action range."""
     from spvt_rl.models.checkpoint import load_module
 
     out: dict[str, nn.Module] = {}
@@ -184,27 +193,68 @@ def load_controllers(
         if path is None:
             if anchor is None:
                 raise ValueError("the task's anchor controller was requested but not loaded")
-            out[name] = anchor
+            controller, label = anchor, name
         else:
-            out[name] = load_module(path, fallback_arch=_fallback_arch(cfg, task))
+            controller = load_module(
+                path, fallback_arch=_fallback_arch(cfg, task), what="controller checkpoint"
+            )
+            label = f"{name} ({path})"
+        check_model_shapes(task, controller=controller, controller_name=label)
+        check_controller_output(controller, task, label)
+        out[name] = controller
     return out
 
 
 # ---- initial states ------------------------------------------------------------------------------
 def load_initial_states(path: str | Path, task: Task) -> Tensor:
-    """A `.pt` tensor [N, state_dim] in the task's user units -> SI states."""
+    """A `.pt` tensor [N, state_dim] in the task's user units -> SI states; refused when not
+    finite or outside the support of the task's initial distribution (when it has one)."""
+    from spvt_rl.models.checkpoint import read_torch_file
+
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"verify.initial_states: file not found: {path}")
-    states = torch.load(path, map_location="cpu", weights_only=True)
+    states = read_torch_file(path, "verify.initial_states file (a tensor [N, state_dim])")
     if not isinstance(states, Tensor) or states.ndim != 2 or states.shape[1] != task.state_dim:
+        got = list(states.shape) if isinstance(states, Tensor) else type(states).__name__
         raise ValueError(
             f"verify.initial_states {path} must hold a tensor [N, {task.state_dim}] "
-            f"({', '.join(task.state_names)}) in the task's units"
+            f"({', '.join(task.state_names)}) in the task's units, got {got}"
         )
     if not states.is_floating_point() or not torch.isfinite(states).all():
-        raise ValueError(f"verify.initial_states {path} must be finite floating-point values")
-    return task.from_user_units(states)
+        bad = (~torch.isfinite(states)).any(dim=1).nonzero().flatten()[:5].tolist()
+        raise ValueError(
+            f"verify.initial_states {path} must be finite floating-point values "
+            f"({states.dtype}; non-finite rows {bad})"
+        )
+    si = task.from_user_units(states)
+    _check_initial_range(si, task, path)
+    return si
+
+
+def _check_initial_range(states: Tensor, task: Task, path: Path) -> None:
+    """Refuse states outside the task's initial-state box (units round-trip slack: 1e-6 of
+    the box width): the SPV bound holds for draws from the initial distribution only."""
+    box = task.initial_state_bounds()
+    if box is None:
+        return
+    lo, hi = (b.to(torch.float64) for b in box)
+    x = states.to(torch.float64)
+    slack = 1e-6 * (hi - lo) + 1e-12
+    outside = ((x < lo - slack) | (x > hi + slack)).any(dim=1)
+    if bool(outside.any()):
+        rows = outside.nonzero().flatten()
+        first = int(rows[0])
+        lo_u = task.to_user_units(lo[None].to(states.dtype))[0].tolist()
+        hi_u = task.to_user_units(hi[None].to(states.dtype))[0].tolist()
+        value = task.to_user_units(states[first : first + 1])[0].tolist()
+        ranges = ", ".join(
+            f"{n} in [{a:.6g}, {b:.6g}]" for n, a, b in zip(task.state_names, lo_u, hi_u)
+        )
+        raise ValueError(
+            f"verify.initial_states {path}: {len(rows)} of {len(states)} states lie outside the "
+            f"initial distribution of task {task.name!r} ({ranges}, the task's units); row "
+            f"{first} is {[round(v, 6) for v in value]}. The SPV lower bound is about states "
+            "drawn from that distribution: pass states inside it (or widen the task's range)"
+        )
 
 
 # ---- the library function ----------------------------------------------------------------------

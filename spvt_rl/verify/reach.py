@@ -202,6 +202,59 @@ def check_controller_output(controller: nn.Module, task: Task, name: str | None 
         )
 
 
+def _probe(module: nn.Module, *inputs: Tensor) -> Tensor | str:
+    """module(*inputs) without gradients, or the error text when the call fails."""
+    try:
+        with torch.no_grad():
+            out = module(*inputs)
+    except Exception as err:  # shape errors come as RuntimeError, ValueError, ...
+        return f"{type(err).__name__}: {err}"
+    return out if isinstance(out, Tensor) else f"it returned {type(out).__name__}, not a tensor"
+
+
+def check_model_shapes(
+    task: Task,
+    generator: nn.Module | None = None,
+    controller: nn.Module | None = None,
+    *,
+    generator_name: str | None = None,
+    controller_name: str | None = None,
+    dtype: torch.dtype | None = None,
+    device: torch.device | str | None = None,
+) -> None:
+    """One probe call each: the generator must map (z, condition) to images
+    [B, *task.image_shape] and the controller such images to outputs [B, action_dim]; a
+    mismatch (e.g. a controller trained on other images) raises a ValueError naming the
+    module and both shapes before any bound pass."""
+    ref = next((t for m in (generator, controller) if m is not None for t in m.parameters()), None)
+    dtype = dtype or (ref.dtype if ref is not None else torch.float32)
+    device = device or (ref.device if ref is not None else "cpu")
+    image = (2, *task.image_shape)
+    if generator is not None:
+        label = f"generator {generator_name!r}" if generator_name else "the generator"
+        z = torch.zeros(2, task.latent_dim, dtype=dtype, device=device)
+        c = torch.zeros(2, task.condition_dim, dtype=dtype, device=device)
+        out = _probe(generator, z, c)
+        if isinstance(out, str) or tuple(out.shape) != image:
+            got = out if isinstance(out, str) else f"images {list(out.shape)}"
+            raise ValueError(
+                f"{label} ({type(generator).__name__}) does not fit task {task.name!r}: from "
+                f"latents [2, {task.latent_dim}] and conditions [2, {task.condition_dim}] it "
+                f"should give images {list(image)}; got {got}"
+            )
+    if controller is not None:
+        label = f"controller {controller_name!r}" if controller_name else "the controller"
+        out = _probe(controller, torch.zeros(image, dtype=dtype, device=device))
+        want = (2, task.action_dim)
+        if isinstance(out, str) or tuple(out.shape) != want:
+            got = out if isinstance(out, str) else f"outputs {list(out.shape)}"
+            raise ValueError(
+                f"{label} ({type(controller).__name__}) does not take the images of task "
+                f"{task.name!r}: on images {list(image)} it should give outputs {list(want)}; "
+                f"got {got}"
+            )
+
+
 def action_bounds(
     generator: nn.Module,
     controller: nn.Module,
@@ -347,6 +400,7 @@ def reach(
     _check_inputs(task, s0_lo, s0_hi, K)
     _check_eval_mode(generator, controller)
     check_controller_output(controller, task)
+    check_model_shapes(task, generator, controller, dtype=s0_lo.dtype, device=s0_lo.device)
     method = normalise_method(method)
     split = check_split(split_widths, task.state_dim, max_pieces)
     with torch.set_grad_enabled(keep_graph and torch.is_grad_enabled()):
