@@ -1042,11 +1042,11 @@ def draw_loop(rng: random.Random, seed: int, task, dtype: torch.dtype) -> dict:
     gen_spec = draw_spec(rng, [[task.latent_dim], [task.condition_dim]], math.prod(image),
                          rng.randint(1, 3), final="tanh" if rng.random() < 0.7 else None)  # fmt: skip
     gen_spec["body"].append({"kind": "view", "shape": image})
-    bounded = rng.random() < 0.9
+    bounded = rng.random() < 0.85
     ctrl_spec = draw_spec(rng, [image], task.action_dim, rng.randint(1, 3),
                           final="tanh" if bounded else None)  # fmt: skip
-    if not bounded and rng.random() < 0.5:
-        ctrl_spec["body"].append({"kind": "lit", "ops": [["mul", rng.choice([2.0, 3.0])]]})
+    if not bounded and rng.random() < 0.7:
+        ctrl_spec["body"].append({"kind": "lit", "ops": [["mul", rng.choice([3.0, 5.0])]]})
     gen = torch.Generator().manual_seed(seed)
     B = rng.randint(3, 6)
     centre = task.sample_initial_states(B, gen).double()
@@ -1133,6 +1133,7 @@ def fuzz_loop(
             "split" if loop["split_widths"] else "nosplit", str(dtype).replace("torch.", "")]  # fmt: skip
     if loop["ctrl_spec"]["body"][-1].get("fn") != "tanh":
         tags.append("unbounded-controller")
+    tags += sorted({*net_tags(loop["gen_spec"]), *net_tags(loop["ctrl_spec"])} & {"lit"})
     for kind, a, r, detail in found:
         path = save(out, f"loop{index:05d}_{kind}", {"what": "loop", **context, "detail": detail})
         report.violations.append(Violation(kind, where, a, r, "longdouble", tags, path))
@@ -1251,6 +1252,23 @@ def _tick(bar, report: Report) -> None:
         bar.set_postfix(samples=report.samples, violations=len(report.violations))
 
 
+LOOP_KINDS = ("state", "action", "safety")
+
+
+def finding_class(v: Violation) -> str:
+    """A coarse class of a violation for the summary: what it is, how big, which features
+    (literals in the forward, tanh/sigmoid on a box narrower than 1e-8, the dtype)."""
+    dtype = "float32" if "float32" in v.tags else "float64"
+    if v.kind in LOOP_KINDS:
+        return f"closed-loop {v.kind} {' '.join(t for t in v.tags if t != dtype)} {dtype}"
+    level = "rounding-level (rel <= 1e-13)" if v.relative <= 1e-13 else "gross (rel > 1e-13)"
+    width = next((float(t.split("w=")[1]) for t in v.tags if "w=" in t), math.inf)
+    feats = ["literals"] if "lit" in v.tags else []
+    if {"tanh", "sigmoid"} & set(v.tags) and width < 1e-8:
+        feats.append("tanh/sigmoid on a box < 1e-8 wide")
+    return f"{v.kind} {level} {dtype} {' + '.join(feats) or 'no literal, no narrow s-shape'}"
+
+
 def summary(report: Report, seconds: float) -> str:
     """The printed figures of a run."""
     lines = [
@@ -1270,9 +1288,14 @@ def summary(report: Report, seconds: float) -> str:
                      f" {worst.kind} {worst.where} {worst.tags} {worst.repro}")  # fmt: skip
         lines.append(f"worst absolute violation {worst_abs.absolute:.3g} (relative "
                      f"{worst_abs.relative:.3g}): {worst_abs.kind} {worst_abs.where} {worst_abs.repro}")  # fmt: skip
-    for v in sorted(report.violations, key=lambda v: -v.relative)[:40]:
-        lines.append(f"  VIOLATION {v.kind:6s} abs {v.absolute:.3g} rel {v.relative:.3g} "
-                     f"[{v.confirmed_by}] {v.where} {v.tags} {v.repro}")  # fmt: skip
+    groups: dict[str, list[Violation]] = {}
+    for v in report.violations:
+        groups.setdefault(finding_class(v), []).append(v)
+    for key, vs in sorted(groups.items(), key=lambda kv: -len(kv[1])):
+        top = max(vs, key=lambda v: v.relative)
+        methods = sorted({v.where.split(" ")[1 if v.kind in LOOP_KINDS else 0] for v in vs})
+        lines.append(f"  {len(vs):5d} x {key}: worst rel {top.relative:.3g} abs {top.absolute:.3g}"
+                     f" [{top.confirmed_by}] methods {','.join(methods)}; e.g. {top.repro}")  # fmt: skip
     for msg, n in report.refused.most_common(10):
         lines.append(f"  refused x{n}: {msg}")
     lines += [f"  CRASH {e}" for e in report.errors[:20]]
@@ -1292,7 +1315,7 @@ def replay(path: Path) -> None:
     hi = p["upper"][0] if len(p["upper"]) == 1 else tuple(p["upper"])
     res = compute_bounds(net, lo, hi, p["method"], input_rows=p["input_rows"], **p["options"])
     b, j, k = p["box"], p["output"], (0 if p["kind"] == "bound" else 2)
-    bound = res[k + (1 if p["side"] == "upper" else 0)].reshape(res[k].shape[0], -1)[b, j]
+    bound = res[k + (1 if p["side"] == "upper" else 0)].detach().reshape(res[k].shape[0], -1)[b, j]
     exact = build_net(p["spec"])
     exact.load_state_dict(net.state_dict())
     with mpmath.workprec(MP_PREC):
