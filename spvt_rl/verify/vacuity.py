@@ -5,10 +5,11 @@ bound is the whole action range, that verdict is the same for every controller: 
 dynamics, not the network. Two diagnostics tell a user when that happens:
 
 * the *dynamics-only* reach: the task's sound interval step with the action box set to the full
-  controller-output range [-1, 1] at every step (no network; the coupled step needs a
-  controller and does not apply; state splitting does). Its verified fraction is what ANY
-  controller whose output stays in [-1, 1] gets from the same interval dynamics, so a
-  certificate is *vacuous* when it does not rise above it (`vacuity`, rule below);
+  controller-output range (`task.output_range`, [-1, 1]) at every step (no network; the
+  coupled step needs a controller and does not apply; state splitting does). Its verified
+  fraction is what ANY controller gets from the same interval dynamics (`reach` only takes
+  controllers bounded to that range), so a certificate is *vacuous* when it does not rise
+  above it (`vacuity`, rule below);
 * at the initial point states, CROWN's action width (upper - lower of controller(generator(s, z))
   over the latent box, and the image eps when set) against the *sampled* width (max - min of the
   controller's output over `WIDTH_SAMPLES` latents: box corners and uniform draws). Widths are in
@@ -57,9 +58,11 @@ class DynamicsOnlyReach:
 
 
 def full_action_box(task: Task, n: int, like: Tensor) -> tuple[Tensor, Tensor]:
-    """The whole controller-output range [-1, 1]^action_dim for n samples."""
-    hi = like.new_ones(n, task.action_dim)
-    return -hi, hi
+    """The whole controller-output range (`task.output_range`, [-1, 1]) for n samples; `reach`
+    refuses controllers whose output is not bounded to it, so this box holds every action."""
+    low, high = task.output_range
+    ones = like.new_ones(n, task.action_dim)
+    return ones * float(low), ones * float(high)
 
 
 def dynamics_only_step(
