@@ -19,8 +19,6 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
-import torch
-
 
 def temporary_sibling(path: str | os.PathLike) -> Path:
     """The temporary name `atomic_path` writes to for `path`."""
@@ -60,6 +58,8 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
 
 def torch_save(payload: Mapping[str, Any] | Any, path: str | os.PathLike) -> Path:
     """`torch.save(payload, path)`, atomic."""
+    import torch  # here, so that text writers need no torch import
+
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
     return Path(path)

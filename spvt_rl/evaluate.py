@@ -25,6 +25,7 @@ from omegaconf import DictConfig
 from torch import nn
 from tqdm.auto import tqdm
 
+from spvt_rl import atomic
 from spvt_rl.config import hydra_command
 from spvt_rl.runtime import make_generator, resolve_device
 from spvt_rl.tasks import make_task
@@ -111,7 +112,7 @@ def summarise(results: Mapping[str, Rollouts]) -> dict[str, dict[str, float]]:
 def write_returns_csv(path: Path, results: Mapping[str, Rollouts]) -> None:
     names = list(results)
     columns = [results[n].returns.tolist() for n in names]
-    with path.open("w", newline="") as fh:
+    with atomic.atomic_open(path, newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["episode", *names])
         for i, row in enumerate(zip(*columns)):
@@ -120,12 +121,14 @@ def write_returns_csv(path: Path, results: Mapping[str, Rollouts]) -> None:
 
 def write_summary(out_dir: Path, summary: Mapping[str, Mapping[str, float]], meta: dict) -> None:
     keys = list(next(iter(summary.values())))
-    with (out_dir / SUMMARY_CSV).open("w", newline="") as fh:
+    with atomic.atomic_open(out_dir / SUMMARY_CSV, newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["controller", *keys])
         for name, row in summary.items():
             writer.writerow([name, *(row[k] for k in keys)])
-    (out_dir / SUMMARY_JSON).write_text(json.dumps({"meta": meta, **summary}, indent=2) + "\n")
+    atomic.write_text(
+        out_dir / SUMMARY_JSON, json.dumps({"meta": meta, **summary}, indent=2) + "\n"
+    )
     lines = [
         f"# Empirical performance: {meta['task']}",
         "",
@@ -144,7 +147,7 @@ def write_summary(out_dir: Path, summary: Mapping[str, Mapping[str, float]], met
             f"{row['violations']}/{row['episodes']} | {row['mean_length']:.1f} |"
         )
     lines += ["", f"![returns]({BOXPLOT_PNG})", "", f"![trajectories]({TRAJECTORIES_PNG})", ""]
-    (out_dir / SUMMARY_MD).write_text("\n".join(lines))
+    atomic.write_text(out_dir / SUMMARY_MD, "\n".join(lines))
 
 
 def plot_returns(path: Path, results: Mapping[str, Rollouts], task: Task, steps: int) -> None:
@@ -157,7 +160,8 @@ def plot_returns(path: Path, results: Mapping[str, Rollouts], task: Task, steps:
     ax.set_title(f"{task.name}: returns over {len(results[names[0]].returns)} episodes")
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
 
 
 def plot_trajectories(
@@ -183,7 +187,8 @@ def plot_trajectories(
     axes[0][0].set_ylabel(f"safety score ({task.state_names[0]})")
     fig.suptitle(f"{task.name}: example trajectories (dashed: safety threshold)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
 
 
 def write_evaluation(

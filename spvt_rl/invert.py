@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from spvt_rl import atomic
 from spvt_rl.config import hydra_command, to_container
 from spvt_rl.fit_generator import (
     ENCODER_FILE,
@@ -99,9 +99,7 @@ def assess_generator(
             "settings": settings,
         }
     )
-    tmp = target.with_name(f"{target.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    os.replace(tmp, target)
+    atomic.write_text(target, json.dumps(summary, indent=2) + "\n")
     per_image = {
         "index": heldout,
         "mse": result.mse.cpu(),

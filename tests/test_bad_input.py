@@ -351,3 +351,14 @@ def test_folder_images_of_the_wrong_size(command, wrong_size_folder, tmp_path):
     )  # fmt: skip
     with pytest.raises(DatasetError, match=r"0\.png: image is 16x32, expected 8x16"):
         _run_function(command)(cfg, tmp_path / "out")
+
+
+@pytest.mark.reference
+def test_train_resume_from_a_file_that_is_not_a_checkpoint(
+    carla_reference_dir, bad_files, tmp_path
+):
+    from spvt_rl.train import run
+
+    cfg = _carla(carla_reference_dir, tmp_path, f"train.resume={bad_files['text']}")
+    with pytest.raises(ValueError, match=r"bad\.pt is not a readable train\.resume checkpoint"):
+        run(cfg, tmp_path / "out")

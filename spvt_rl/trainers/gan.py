@@ -40,6 +40,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from tqdm.auto import tqdm
 
+from spvt_rl import atomic
+
 log = logging.getLogger(__name__)
 
 
@@ -216,9 +218,7 @@ class CGANTrainer:
         self.history = list(state["history"])
 
     def _save(self, path: Path) -> None:
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        torch.save(self.state_dict(), tmp)
-        tmp.replace(path)
+        atomic.torch_save(self.state_dict(), path)
 
     # ---- one step ----------------------------------------------------------------------------
     def train_step(self, real: Tensor, cond: Tensor) -> dict[str, float]:

@@ -18,6 +18,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from tqdm.auto import tqdm
 
+from spvt_rl import atomic
+
 
 @dataclass
 class ImitationSettings:
@@ -151,9 +153,7 @@ class ImitationTrainer:
                     if k != "epoch":
                         self.logger.log_scalar(f"anchor/{k}", v, step=self.epoch)
             if ckpt is not None:
-                tmp = ckpt.with_suffix(ckpt.suffix + ".tmp")
-                torch.save(self.state_dict(), tmp)
-                tmp.replace(ckpt)
+                atomic.torch_save(self.state_dict(), ckpt)
             bar.set_postfix(mse=f"{record['train_mse']:.5f}", refresh=False)
             bar.update(1)
         bar.close()

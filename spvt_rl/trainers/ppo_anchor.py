@@ -20,6 +20,7 @@ from torch import nn
 from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
+from spvt_rl import atomic
 from spvt_rl.trainers.ppo_common import make_collector, make_ppo_modules, ppo_update
 
 
@@ -152,9 +153,7 @@ def train_ppo_anchor(
                     "rng": rng.get_state(),
                     "settings": _plain(asdict(s)),
                 }
-                tmp = ckpt.with_suffix(ckpt.suffix + ".tmp")
-                torch.save(payload, tmp)
-                tmp.replace(ckpt)
+                atomic.torch_save(payload, ckpt)
             bar.set_postfix(r=f"{record['reward_per_step']:.3f}", refresh=False)
             bar.update(batch.numel())
     finally:

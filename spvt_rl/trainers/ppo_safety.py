@@ -29,8 +29,10 @@ from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from tqdm.auto import tqdm
 
+from spvt_rl import atomic
 from spvt_rl.config import to_container
 from spvt_rl.loggers import log_scalars
+from spvt_rl.models.checkpoint import load_checkpoint
 from spvt_rl.objectives import SafetyLoss
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.curriculum import Curriculum
@@ -39,7 +41,6 @@ from spvt_rl.trainers.supervised import (
     AdaptiveSettings,
     StateDraw,
     rng_states,
-    save_atomic,
     set_rng_states,
 )
 
@@ -222,7 +223,7 @@ class PPOSafetySPVT:
     def resume_from(self, path: Path) -> bool:
         if not path.is_file():
             return False
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = load_checkpoint(path, "train.resume checkpoint")
         if state.get("kind") != "ppo-safety-spvt":
             raise ValueError(f"{path} is not a PPO + safety SPVT checkpoint")
         try:
@@ -235,7 +236,9 @@ class PPOSafetySPVT:
 
     def save(self) -> None:
         if self.checkpoint is not None:
-            save_atomic({"kind": "ppo-safety-spvt", "trainer": self.state_dict()}, self.checkpoint)
+            atomic.torch_save(
+                {"kind": "ppo-safety-spvt", "trainer": self.state_dict()}, self.checkpoint
+            )
 
     # ---- training ----------------------------------------------------------------------------
     def safety_term(self, minibatch: TensorDictBase) -> TensorDictBase:

@@ -26,8 +26,10 @@ from tensordict import TensorDict
 from torch import nn
 from tqdm.auto import tqdm
 
+from spvt_rl import atomic
 from spvt_rl.data.adaptive import AdaptiveTrainingSet, PTarget
 from spvt_rl.loggers import log_scalars
+from spvt_rl.models.checkpoint import load_checkpoint
 from spvt_rl.objectives import ImitationLoss, SafetyLoss
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.curriculum import Curriculum
@@ -118,14 +120,6 @@ def set_rng_states(state: Mapping[str, Any], *generators: torch.Generator) -> No
     torch.set_rng_state(state["torch"])
     for g, s in zip(generators, state["generators"], strict=True):
         g.set_state(s)
-
-
-def save_atomic(payload: Mapping[str, Any], path: Path) -> None:
-    """torch.save to a temporary sibling, then rename (a killed write never looks complete)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(dict(payload), tmp)
-    tmp.replace(path)
 
 
 class SupervisedSPVT:
@@ -237,7 +231,7 @@ class SupervisedSPVT:
         """Load `path` when it exists; True if training continues from it."""
         if not path.is_file():
             return False
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = load_checkpoint(path, "train.resume checkpoint")
         if state.get("kind") != "supervised-spvt":
             raise ValueError(f"{path} is not a supervised SPVT checkpoint")
         try:
@@ -250,7 +244,9 @@ class SupervisedSPVT:
 
     def save(self) -> None:
         if self.checkpoint is not None:
-            save_atomic({"kind": "supervised-spvt", "trainer": self.state_dict()}, self.checkpoint)
+            atomic.torch_save(
+                {"kind": "supervised-spvt", "trainer": self.state_dict()}, self.checkpoint
+            )
 
     # ---- training ----------------------------------------------------------------------------
     def train_epoch(self) -> dict[str, float]:

@@ -24,6 +24,7 @@ from omegaconf import DictConfig
 from torch import Tensor, nn
 from tqdm.auto import tqdm
 
+from spvt_rl import atomic
 from spvt_rl.config import to_container
 from spvt_rl.runtime import make_generator, resolve_device, resolve_dtype
 from spvt_rl.tasks import make_task
@@ -526,11 +527,11 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
     )
     total = time.perf_counter() - t_start
     summary = Path(out_dir) / "summary.md"
-    with summary.open("a") as fh:
-        fh.write(
-            f"\nTotal wall time of the command: {total:.1f} s "
-            f"(process CPU time {time.process_time() - c_start:.1f} s; the machine may be shared)\n"
-        )
+    atomic.write_text(
+        summary,
+        summary.read_text() + f"\nTotal wall time of the command: {total:.1f} s "
+        f"(process CPU time {time.process_time() - c_start:.1f} s; the machine may be shared)\n",
+    )
     print(f"[spvt-rl] verify: wrote {out_dir} in {total:.1f} s")
     for name, r in results.items():
         print(f"[spvt-rl]   {name}: {_result_line(r, K)}")

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from spvt_rl import atomic
 from spvt_rl.verify import stats
 from spvt_rl.verify.vacuity import VACUOUS_TOLERANCE, ActionWidths, Vacuity, vacuity
 
@@ -82,7 +83,7 @@ class ControllerSPV:
 def write_steps_csv(path: Path, results: Mapping[str, ControllerSPV]) -> None:
     names = list(results)
     columns = [np.asarray(results[n].verified_steps) for n in names]
-    with path.open("w", newline="") as fh:
+    with atomic.atomic_open(path, newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(names)
         writer.writerows(zip(*(c.tolist() for c in columns)))
@@ -92,7 +93,7 @@ def write_curve_csv(
     path: Path, results: Mapping[str, ControllerSPV], k_max: int, delta: float
 ) -> dict[str, dict[str, np.ndarray]]:
     curves = {name: r.curve(k_max, delta) for name, r in results.items()}
-    with path.open("w", newline="") as fh:
+    with atomic.atomic_open(path, newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(CURVE_COLUMNS)
         for name, c in curves.items():
@@ -130,7 +131,8 @@ def plot_curves(path: Path, curves: Mapping[str, Mapping[str, np.ndarray]], titl
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
-    fig.savefig(path)
+    with atomic.atomic_path(path) as tmp:  # keeps the .png suffix
+        fig.savefig(tmp)
 
 
 def dynamics_only_curve(
@@ -198,7 +200,7 @@ def write_summary(
         ]
     if verdicts is not None:
         lines += ["", *informativeness_lines(verdicts)]
-    path.write_text("\n".join(lines) + "\n")
+    atomic.write_text(path, "\n".join(lines) + "\n")
 
 
 def spv_summary(results: Mapping[str, ControllerSPV], k_max: int, delta: float) -> dict[str, Any]:
@@ -320,7 +322,7 @@ def write_spv_report(
     curves = write_curve_csv(paths["curve"], results, k_max, delta)
     plot_curves(paths["plot"], curves, title)
     verdicts = spv_summary(results, k_max, delta)
-    paths["verdicts"].write_text(json.dumps(verdicts, indent=1))
+    atomic.write_text(paths["verdicts"], json.dumps(verdicts, indent=1))
     write_summary(paths["summary"], curves, results, settings, k_max, delta, verdicts)
     return paths
 

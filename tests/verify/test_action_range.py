@@ -182,3 +182,25 @@ def test_safety_loss_refuses_an_unbounded_controller():
     gen, ctrl = unbounded_models()
     with pytest.raises(ValueError, match="not bounded"):
         SafetyLoss(gen, ctrl, CoupledToyLaneTask(), horizon=2)
+
+
+def test_plain_drone_step_contains_actions_outside_minus_one_one():
+    """The quadrotor's interval step is affine in thrust and torques: sound for any action box,
+    so the plain step needs no [-1, 1] assumption (only the coupled bicycle step did)."""
+    from spvt_rl.tasks.drone import DroneTask
+
+    task = DroneTask()
+    g = torch.Generator().manual_seed(3)
+    lo, hi = task.initial_state_bounds()
+    lo, hi = lo[None].to(F64), hi[None].to(F64)
+    a_lo = torch.full((1, 4), -3.0, dtype=F64)
+    a_hi = torch.full((1, 4), 2.5, dtype=F64)
+    n_lo, n_hi = task.step_bounds(lo, hi, a_lo, a_hi)
+    t = torch.rand(4096, 12, generator=g, dtype=F64)
+    t[:1024] = t[:1024].round()
+    s = lo + t * (hi - lo)
+    u = torch.rand(4096, 4, generator=g, dtype=F64)
+    u[:1024] = u[:1024].round()
+    a = a_lo + u * (a_hi - a_lo)
+    nxt = task.step(s, a)
+    assert bool(((nxt >= n_lo) & (nxt <= n_hi)).all())
