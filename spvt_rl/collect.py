@@ -14,6 +14,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
+from spvt_rl import atomic
 from spvt_rl.config import hydra_command
 from spvt_rl.data.dataset import PREVIEW_FILE, dataset_stage, ensure_dataset
 
@@ -42,8 +43,9 @@ def run(cfg: DictConfig, out_dir: Path) -> Path:
             f"- rendering: {meta['render_seconds']} s, {meta['frames_per_second']} frames/s"
         )
     lines.append(f"- preview: `{PREVIEW_FILE}` (rows: states, columns: omegas)")
-    (out_dir / "collect.md").write_text("\n".join(lines) + "\n")
-    (out_dir / "dataset.json").write_text(json.dumps({"path": str(data.path), **meta}, indent=2))
+    atomic.write_text(out_dir / "collect.md", "\n".join(lines) + "\n")
+    info = json.dumps({"path": str(data.path), **meta}, indent=2)
+    atomic.write_text(out_dir / "dataset.json", info)
     print(f"[spvt-rl] collect: {len(data)} {data.task_name} images in {data.path}")
     return data.path
 

@@ -23,6 +23,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from spvt_rl import atomic
 from spvt_rl.config import hydra_command
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
@@ -109,7 +110,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         lambda d: evaluate.run(_with(cfg, controllers=controllers, evaluate__obs=obs), d),
     )
     total = time.perf_counter() - t_start
-    with (out_dir / TIMINGS_FILE).open("w", newline="") as fh:
+    with atomic.atomic_open(out_dir / TIMINGS_FILE, newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["stage", "seconds"])
         for name, seconds in clock.seconds.items():
@@ -297,7 +298,7 @@ def write_report(
         "",
     ]
     path = out_dir / REPORT_FILE
-    path.write_text("\n".join(lines))
+    atomic.write_text(path, "\n".join(lines))
     return path
 
 

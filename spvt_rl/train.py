@@ -33,6 +33,7 @@ import torch
 from omegaconf import DictConfig
 from torch import Tensor, nn
 
+from spvt_rl import atomic
 from spvt_rl.config import hydra_command, to_container
 from spvt_rl.loggers import close_logger, make_logger
 from spvt_rl.models.checkpoint import load_checkpoint, load_state_into, save_checkpoint
@@ -343,8 +344,9 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
 
     history = trainer.history
     save_controller(out_dir / CONTROLLER_FILE, controller, task, anchor, cfg)
-    (out_dir / TRAINING_FILE).write_text(
-        json.dumps({"history": history, "checkpoint": str(ckpt)}, indent=1, default=float)
+    atomic.write_text(
+        out_dir / TRAINING_FILE,
+        json.dumps({"history": history, "checkpoint": str(ckpt)}, indent=1, default=float),
     )
 
     results: dict[str, Any] = {
@@ -387,7 +389,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         for name, row in _table(spv, k_max, float(cfg.verify.delta)).items():
             results["controllers"][name].update(row)
     results["total_seconds"] = time.perf_counter() - t_start
-    (out_dir / RESULTS_FILE).write_text(json.dumps(results, indent=1))
+    atomic.write_text(out_dir / RESULTS_FILE, json.dumps(results, indent=1))
     _append_summary(out_dir, results)
     _print_results(results)
     return results
@@ -406,8 +408,9 @@ def _append_summary(out_dir: Path, results: Mapping[str, Any]) -> None:
             f"| {name} | {mse_s} | {r['mean_episode_reward']:.2f} | {r['safe_episodes']:.3f} |"
         )
     lines.append(f"\nTotal wall time of `spvt_rl.train`: {results['total_seconds']:.1f} s\n")
-    with (out_dir / "summary.md").open("a") as fh:
-        fh.write("\n".join(lines))
+    summary = out_dir / "summary.md"
+    before = summary.read_text() if summary.is_file() else ""  # none with train.spv=false
+    atomic.write_text(summary, before + "\n".join(lines))
 
 
 def _print_results(results: Mapping[str, Any]) -> None:
