@@ -21,13 +21,17 @@ hydra:
   run:
     dir: outputs/${hydra:job.name}/${task.name}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
-    dir: multirun/${hydra:job.name}/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra:job.num}_${hydra:job.override_dirname}
+    # the sweeper resolves `dir` before any job runs, when the `${hydra:...}` resolver has no
+    # HydraConfig yet: a plain node interpolation (`hydra.job.name`: train, verify, ...) works
+    dir: multirun/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}   # e.g. 3_adaptive.p=0.5,loss.lambda_safety=1
   job:
     chdir: false
     config:
-      override_dirname:
-        exclude_keys: [task.reference_dir, verify.initial_states, home]
+      override_dirname:          # job folder names: paths would nest folders, so they stay out
+        exclude_keys: [task.reference_dir, verify.initial_states, verify.generator,
+                       verify.controllers, controllers, evaluate.controllers, train.init,
+                       train.resume, data.path, home]
 
 # ---- image-state datasets (python -m spvt_rl.collect; a cached `dataset` stage) -----------------
 data:

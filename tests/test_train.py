@@ -97,17 +97,26 @@ def _cli(args: list[str], env_home: Path, cwd: Path) -> subprocess.CompletedProc
 @pytest.mark.slow
 @pytest.mark.parametrize("launcher", ["basic", "joblib"])
 def test_multirun_sweep_and_table(carla_reference_dir, tmp_path, launcher):
-    sweep_dir = tmp_path / "sweep"
+    """The README's sweep, run from a fresh folder without overriding hydra.sweep.dir."""
     args = [
         "-m", "task=carla_ref", f"task.reference_dir={carla_reference_dir}", *FAST,
         "train.epochs=1", "train.batches_per_epoch=1", "train.batch_size=4",
         "verify.n=8", "verify.k_max=3", "curriculum.k_start=3", "curriculum.k_end=3",
-        "loss.lambda_safety=0.5,1.0", f"hydra.sweep.dir={sweep_dir}",
+        "loss.lambda_safety=0.5,1.0",
     ]  # fmt: skip
     if launcher == "joblib":  # parallel jobs; SPV is covered by the basic-launcher run
         args += ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "train.spv=false"]
-    proc = _cli(args, tmp_path / "home", REPO_ROOT)
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    proc = _cli(args, tmp_path / "home", cwd)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    (sweep_dir,) = (cwd / "multirun" / "train").iterdir()  # multirun/train/<date_time>
+    # readable job folders: <num>_<overrides, sorted by key> (paths such as task.reference_dir left out)
+    names = sorted(p.name for p in sweep_dir.iterdir() if p.is_dir())
+    assert [n.split("_", 1)[0] for n in names] == ["0", "1"]
+    for name, value in zip(names, ("0.5", "1.0")):
+        assert f"loss.lambda_safety={value}" in name.split("_", 1)[1].split(","), name
+        assert "reference_dir" not in name
     jobs = sorted(p.parent for p in sweep_dir.rglob("results.json"))
     assert len(jobs) == 2
     table = subprocess.run(
