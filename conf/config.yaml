@@ -70,6 +70,9 @@ loss:
   skip_saturated: true     # no more bound passes once a sample's action box is [-1, 1] (speed)
   coupled_step: true       # bicycle tasks: bound the heading update with the steering it gets
                            # (false: the action box alone, the paper's recipe); see verify
+  project_latent: false    # generator=additive only: keep the controller's first layer orthogonal to
+                           # g's latent directions (projected gradient), so its action cannot move
+                           # with z on generated images and CROWN proves it (spvt_rl.models.nuisance)
 adaptive:
   enabled: true            # false: plain uniform batches from S_0 (the ablation without ATD)
   s0_size: 30000           # |S_0| (paper: 30,000 training states)

@@ -30,6 +30,7 @@ from spvt_rl import atomic
 from spvt_rl.data.adaptive import AdaptiveTrainingSet, PTarget
 from spvt_rl.loggers import log_scalars
 from spvt_rl.models.checkpoint import load_checkpoint
+from spvt_rl.models.nuisance import LatentProjection
 from spvt_rl.objectives import ImitationLoss, SafetyLoss
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.curriculum import Curriculum
@@ -55,6 +56,7 @@ class SupervisedSettings:
     image_eps: float = 0.0
     skip_saturated: bool = False
     coupled_step: bool = True
+    project_latent: bool = False
     progress: bool = True
 
     @classmethod
@@ -148,6 +150,10 @@ class SupervisedSPVT:
         self.controller = copy.deepcopy(anchor).eval()
         for p in self.controller.parameters():
             p.requires_grad_(True)
+        # projected gradient descent: the first layer stays orthogonal to g's latent directions
+        self.projection = LatentProjection(generator) if settings.project_latent else None
+        if self.projection is not None:
+            self.projection.project_(self.controller)
         self.device = next(self.controller.parameters()).device
         self.data_rng = torch.Generator().manual_seed(int(seed))
         self.latent_rng = torch.Generator().manual_seed(int(seed) + 1)
@@ -274,6 +280,8 @@ class SupervisedSPVT:
             if s.max_grad_norm > 0:
                 torch.nn.utils.clip_grad_norm_(self.controller.parameters(), s.max_grad_norm)
             self.optimizer.step()
+            if self.projection is not None:
+                self.projection.project_(self.controller)
             self.scheduler.step()
             self.data.update(batch, td.get("eta"))
             for key in ("loss_safety", "loss_perf", "safety", "perf_mse"):
