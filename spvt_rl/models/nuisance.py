@@ -15,7 +15,7 @@ step. On true images the controller still sees everything outside span(W).
 from __future__ import annotations
 
 import torch
-from torch import Tensor, nn
+from torch import nn
 
 from spvt_rl.models.generator import AdditiveLatentGenerator
 
