@@ -7,10 +7,18 @@ The configs live in the repository's top-level `conf/`; the wheel carries the sa
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Sequence
+import re
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import hydra
+from hydra import compose as hydra_compose
+from hydra import initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import HydraException
 from omegaconf import DictConfig, OmegaConf
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
@@ -28,17 +36,83 @@ def config_dir() -> Path:
 
 def compose(overrides: Sequence[str] = ()) -> DictConfig:
     """Compose the primary config with command-line style overrides (for tests and notebooks)."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
         return hydra_compose(config_name="config", overrides=list(overrides))
 
 
+#: config-group option names (file names under conf/<group>/): safe inside an override string
+_OPTION_NAME = re.compile(r"[A-Za-z0-9_]+")
+
+_OVERRIDES = OverridesParser.create()
+
+#: top-level values a sibling config takes from the run that composes it
+SIBLING_KEYS = ("seed", "home", "device")
+
+
+def compose_with(
+    choices: Mapping[str, str], values: Mapping[str, Any], overrides: Sequence[str] = ()
+) -> DictConfig:
+    """Compose the primary config with group `choices` ({"task": "lane"}) and a person's typed
+    `overrides`, then set `values` ({"verify.n": 20}; they win over `overrides`).
+
+    Values are set on the composed config with `OmegaConf.update`, never formatted into override
+    strings (Hydra's override grammar cannot lex every value, e.g. `~/.cache`). Works inside a
+    Hydra run (its GlobalHydra composes) and outside one.
+    """
+    for group, option in choices.items():
+        if not _OPTION_NAME.fullmatch(str(option)):
+            raise ValueError(f"{group}={option!r} is not the name of a conf/{group}/ option")
+    overrides = [*(f"{group}={option}" for group, option in choices.items()), *overrides]
+    if GlobalHydra.instance().is_initialized():
+        cfg = hydra_compose(config_name="config", overrides=overrides)
+    else:
+        cfg = compose(overrides)
+    for key, value in values.items():
+        OmegaConf.update(cfg, key, value, merge=False)
+    return cfg
+
+
+def sibling_config(cfg: DictConfig, task_name: str) -> DictConfig:
+    """The config another task's pipeline would use with this run's preset, seed, home, device.
+
+    Used for transfer (minicity starts from lane's generator and anchor): the source stages are
+    exactly those `python -m spvt_rl.<verb> task=<task_name> preset=...` builds and caches.
+    """
+    return compose_with(
+        {"task": task_name, "preset": str(cfg.get("preset_name", "quick"))},
+        {key: cfg[key] for key in SIBLING_KEYS},
+    )
+
+
+def override_arg(key: str, value: Any) -> str:
+    """`key=value` as a command-line override that Hydra parses back to `value` (strings that
+    would not lex as themselves are quoted in Hydra's grammar), for commands printed for people.
+
+    Code composes configs with `compose_with` instead; this is for text only.
+    """
+    return f"{key}={_override_text(value)}"
+
+
+def _override_text(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, list | tuple):
+        return "[" + ",".join(_override_text(v) for v in value) + "]"
+    if not isinstance(value, str):
+        return str(value)
+    try:
+        if _OVERRIDES.parse_override(f"k={value}").value() == value:
+            return value
+    except HydraException:  # lexer and parser errors alike
+        pass
+    escaped = value.replace("\\", "\\\\").replace("'", "\\'")
+    return f"'{escaped}'"
+
+
 def hydra_command(run: Callable[[DictConfig, Path], Any]) -> Callable[[], Any]:
     """Turn `run(cfg, out_dir)` into a Hydra entry point writing into Hydra's run directory."""
-    import hydra
-    from hydra.core.hydra_config import HydraConfig
 
     @hydra.main(config_path=str(config_dir()), config_name="config", version_base="1.3")
     @functools.wraps(run)

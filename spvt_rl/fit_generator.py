@@ -29,7 +29,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor, nn
 
-from spvt_rl.config import hydra_command, to_container
+from spvt_rl.config import hydra_command, sibling_config, to_container
 from spvt_rl.loggers import close_logger, log_scalars, make_logger
 from spvt_rl.models.checkpoint import build_module, load_checkpoint, load_module, save_checkpoint
 from spvt_rl.models.discriminator import init_orthogonal_
@@ -179,30 +179,6 @@ def _init_generator(module: nn.Module, init: str) -> nn.Module:
 
 
 # ---- the stage ---------------------------------------------------------------------------------
-def sibling_config(cfg: DictConfig, task_name: str) -> DictConfig:
-    """The config another task's pipeline would use with this run's preset, seed, home, device.
-
-    Used for transfer (minicity starts from lane's generator and anchor): the source stages are
-    exactly those `python -m spvt_rl.<verb> task=<task_name> preset=...` builds and caches.
-    """
-    overrides = [
-        f"task={task_name}",
-        f"preset={cfg.get('preset_name', 'quick')}",
-        f"seed={cfg.seed}",
-        f"home={cfg.home}",
-        f"device={cfg.device}",
-    ]
-    from hydra.core.global_hydra import GlobalHydra
-
-    if GlobalHydra.instance().is_initialized():
-        from hydra import compose as hydra_compose
-
-        return hydra_compose(config_name="config", overrides=overrides)
-    from spvt_rl.config import compose
-
-    return compose(overrides)
-
-
 def _source_config(cfg: DictConfig) -> DictConfig | None:
     """Config of the generator this one is fine-tuned from (`gan.finetune_from`), or None."""
     source = cfg.gan.get("finetune_from")

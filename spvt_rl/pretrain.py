@@ -27,7 +27,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor, nn
 
-from spvt_rl.config import hydra_command, to_container
+from spvt_rl.config import hydra_command, sibling_config, to_container
 from spvt_rl.loggers import close_logger, make_logger
 from spvt_rl.models.checkpoint import build_module, load_module, save_checkpoint
 from spvt_rl.runtime import make_generator, resolve_device, seed_everything
@@ -96,8 +96,7 @@ def imitation_data_config(cfg: DictConfig) -> DictConfig:
 
 
 def _source_config(cfg: DictConfig) -> DictConfig | None:
-    from spvt_rl.fit_generator import sibling_config
-
+    """Config of the anchor this one is fine-tuned from (`pretrain.finetune_from`), or None."""
     source = cfg.pretrain.get("finetune_from")
     return sibling_config(cfg, str(source)) if source else None
 

@@ -30,11 +30,12 @@ from typing import Any
 
 import numpy as np
 import torch
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 from torch import Tensor, nn
 
 from spvt_rl import atomic
-from spvt_rl.config import hydra_command, to_container
+from spvt_rl.config import hydra_command, override_arg, to_container
 from spvt_rl.loggers import close_logger, make_logger
 from spvt_rl.models.checkpoint import load_checkpoint, load_state_into, save_checkpoint
 from spvt_rl.runtime import make_generator, resolve_device, resolve_dtype, seed_everything
@@ -214,14 +215,9 @@ _VERIFY_KEYS = ("task", "home", "generator", "controller", "bounds", "device", "
 
 
 def verify_overrides(cfg: DictConfig, task: Task) -> list[str]:
-    """The overrides of this run that `spvt_rl.verify` needs too (task, models, bounds),
-    quoted for a shell; `task=<name>` alone outside a Hydra run."""
-    try:
-        from hydra.core.hydra_config import HydraConfig
-
-        given = list(HydraConfig.get().overrides.task)
-    except (ImportError, ValueError):
-        given = []
+    """The overrides of this run that `spvt_rl.verify` needs too (task, models, bounds), as
+    Hydra parses them (`shlex.join` for a shell); `task=<name>` alone outside a Hydra run."""
+    given = list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
     keys = [o.split("=", 1)[0].lstrip("+~") for o in given]
     keep = [
         o
@@ -230,11 +226,11 @@ def verify_overrides(cfg: DictConfig, task: Task) -> list[str]:
         and key not in ("verify.initial_states", "verify.controllers")
     ]
     if not any(o.startswith("task=") for o in keep):
-        keep.insert(0, f"task={task.name}")
+        keep.insert(0, override_arg("task", task.name))
     ref = cfg.task.get("reference_dir") if "task" in cfg else None
     if ref and not any(o.startswith("task.reference_dir=") for o in keep):
-        keep.append(f"task.reference_dir={ref}")
-    return [shlex.quote(o) for o in keep]
+        keep.append(override_arg("task.reference_dir", str(ref)))
+    return keep
 
 
 def _merged(cfg: DictConfig) -> dict[str, Any]:
@@ -333,12 +329,15 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     close_logger(logger)
     if not trainer.finished:
         path = save_controller(out_dir / STOPPED_CONTROLLER_FILE, controller, task, anchor, cfg)
+        verify_args = [
+            *verify_overrides(cfg, task),
+            override_arg("verify.initial_states", str(out_dir / SPV_STATES_FILE)),
+            override_arg("verify.controllers", ["anchor", f"spvt:{path}"]),
+        ]
         print(
             f"[spvt-rl] train: stopped at epoch {trainer.epoch}; resume with train.resume=true, "
             f"or verify this controller on the run's SPV states: python -m spvt_rl.verify "
-            f"{' '.join(verify_overrides(cfg, task))} "
-            f"verify.initial_states={out_dir / SPV_STATES_FILE} "
-            f"'verify.controllers=[anchor,spvt:{path}]'"
+            + shlex.join(verify_args)
         )
         return {"stopped_at": trainer.epoch, "checkpoint": str(ckpt), "controller": str(path)}
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from spvt_rl.config import compose
+from spvt_rl.config import compose_with
 from spvt_rl.verify import stats
 from spvt_rl.verify.command import run
 
@@ -36,7 +36,7 @@ def main() -> None:
     parser.add_argument("--no-falsify", action="store_true")
     parser.add_argument("--out", default=None, help="folder for the result files (default: temp)")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
-    parser.add_argument("overrides", nargs="*", help="extra Hydra overrides (key=value)")
+    parser.add_argument("overrides", nargs="*", help="extra Hydra overrides of other keys")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -44,17 +44,14 @@ def main() -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; results in {out_root}")
     rows = []
     for method in args.methods:
-        overrides = [
-            "task=carla_ref",
-            f"task.reference_dir={args.reference_dir}",
-            f"bounds={method}",
-            f"verify.n={args.n}",
-            f"verify.k_max={args.k}",
-            f"verify.delta={args.delta}",
-            f"verify.falsify.enabled={str(not args.no_falsify).lower()}",
-            *args.overrides,
-        ]
-        cfg = compose(overrides)
+        values = {
+            "task.reference_dir": str(args.reference_dir),
+            "verify.n": args.n,
+            "verify.k_max": args.k,
+            "verify.delta": args.delta,
+            "verify.falsify.enabled": not args.no_falsify,
+        }
+        cfg = compose_with({"task": "carla_ref", "bounds": method}, values, args.overrides)
         t0, c0 = time.perf_counter(), time.process_time()
         results = run(cfg, out_root / method)
         seconds = time.perf_counter() - t0

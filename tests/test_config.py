@@ -1,0 +1,65 @@
+"""Configs composed in code: sibling configs (transfer) and printed overrides.
+
+A new user has no `SPVT_HOME`, so `home` is the literal `~/.cache/spvt-rl`, which Hydra's override
+grammar cannot lex; values are therefore set on composed configs, never formatted into overrides.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hydra.core.override_parser.overrides_parser import OverridesParser
+
+from spvt_rl.config import compose, compose_with, override_arg, sibling_config
+from spvt_rl.fit_generator import generator_stage
+from spvt_rl.pretrain import anchor_stage
+
+
+@pytest.fixture
+def new_user(tmp_path, monkeypatch) -> Path:
+    """What a new user has: no SPVT_HOME and an empty home folder."""
+    home = tmp_path / "user"
+    home.mkdir()
+    monkeypatch.delenv("SPVT_HOME", raising=False)
+    monkeypatch.setenv("HOME", str(home))
+    return home
+
+
+def test_minicity_stages_resolve_for_a_new_user(new_user):
+    """minicity fine-tunes lane's generator and anchor: their stage keys need lane's config."""
+    cfg = compose(["task=minicity", "preset=quick"])
+    assert cfg.home == "~/.cache/spvt-rl"
+    cache = new_user / ".cache" / "spvt-rl"
+    generator = generator_stage(cfg)
+    assert generator.path.parent == cache / "minicity"
+    assert anchor_stage(cfg).path.parent == cache / "minicity"
+    lane = sibling_config(cfg, "lane")
+    assert generator_stage(lane).path.parent == cache / "lane"
+    assert list(new_user.iterdir()) == []  # keys only: nothing built, nothing written
+
+
+def test_sibling_config_carries_values_hydra_cannot_lex(new_user):
+    cfg = compose(["task=minicity", "preset=smoke", "seed=3", "device=cpu"])
+    odd = "~/my cache/it's=here,[1]"
+    cfg.home = odd
+    lane = sibling_config(cfg, "lane")
+    assert (lane.task.name, lane.preset_name) == ("lane", "smoke")
+    assert (lane.home, lane.seed, lane.device) == (odd, 3, "cpu")
+    assert lane.verify.seed == 3  # interpolations of the values follow them
+
+
+def test_compose_with_refuses_values_as_group_choices():
+    with pytest.raises(ValueError, match="not the name of a conf/task/ option"):
+        compose_with({"task": "lane preset=paper"}, {})
+
+
+@pytest.mark.parametrize(
+    "value",
+    ["~/.cache/spvt-rl", "/abs/p.pt", "a b", "it's", "a\\b", "1e3", "true", "x=y,z",
+     ["anchor", "spvt:/runs/a b/controller.pt"], 3, 0.25, False, None],
+)  # fmt: skip
+def test_printed_overrides_parse_back_to_their_values(value):
+    parsed = OverridesParser.create().parse_override(override_arg("verify.generator", value))
+    assert parsed.key_or_group == "verify.generator"
+    assert parsed.value() == value
