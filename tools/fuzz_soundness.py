@@ -49,7 +49,8 @@ a float64 bound by a float64 forward would both miss real violations and report 
    Refusals (BoundsError or ValueError naming the problem, e.g. an action box the coupled
    step cannot take) are counted and listed, never counted as violations.
 
-Each violation writes a reproduction to `--out`: a `.pt` file with the network spec, its
+`--device cuda` computes the bounds (and reach) there; sampling, PGD and every reference stay
+on the CPU. Each violation writes a reproduction to `--out`: a `.pt` file with the network spec, its
 state_dict, the boxes, the method and options and the offending point; replay it with
 `python tools/fuzz_soundness.py --replay FILE.pt`.
 
@@ -61,6 +62,7 @@ Usage (from the repository root, one thread):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 import json
 import math
@@ -785,6 +787,11 @@ def net_tags(spec: dict) -> list[str]:
     return sorted(tags)
 
 
+def cpu_state(net: nn.Module) -> dict:
+    """A state_dict on the CPU (reproductions load anywhere)."""
+    return {k: v.detach().cpu() for k, v in net.state_dict().items()}
+
+
 def save(out: Path | None, name: str, payload: dict) -> str:
     """Write a reproduction `.pt` (and nothing when out is None); returns its path."""
     if out is None:
@@ -809,8 +816,11 @@ class Target:
 class NetworkCase:
     """A random network, its boxes, its attacked samples and their references."""
 
-    def __init__(self, index: int, seed: int, samples: int, dtype: torch.dtype) -> None:
+    def __init__(
+        self, index: int, seed: int, samples: int, dtype: torch.dtype, device: str = "cpu"
+    ) -> None:
         rng = random.Random(seed)
+        self.device = torch.device(device)
         self.rng, self.seed, self.index, self.dtype = rng, seed, index, dtype
         inputs = [[rng.randint(1, 5)]] + ([[rng.randint(1, 3)]] if rng.random() < 0.3 else [])
         if rng.random() < 0.15:  # an image input
@@ -820,6 +830,7 @@ class NetworkCase:
         extreme = 0.15 if dtype == torch.float64 else 0.0
         randomize(net, rng, seed, extreme)
         self.net, self.net64 = as_dtype(net, dtype)
+        self.net.to(self.device)  # bounded there; sampling and references stay on the CPU
         self.shapes = [tuple(s) for s in self.spec["inputs"]]
         n_boxes = rng.randint(2, 4)
         self.lows, self.highs, self.labels = draw_boxes(rng, seed, self.shapes, n_boxes, dtype)
@@ -870,11 +881,13 @@ class NetworkCase:
 
     def run(self, run: dict, report: Report, out: Path | None) -> None:
         """Bound the boxes with one method/options and attack the bounds."""
-        lo = self.lows[0] if len(self.lows) == 1 else tuple(self.lows)
-        hi = self.highs[0] if len(self.highs) == 1 else tuple(self.highs)
+        lows, highs = (tuple(t.to(self.device) for t in ts) for ts in (self.lows, self.highs))
+        lo, hi = (lows[0], highs[0]) if len(lows) == 1 else (lows, highs)
         rows = None
         if run["input_rows"]:
             rows = make_rows(self.rng, self.seed + 7, self.n_out, self.shapes, self.dtype)
+            rows = InputRows(rows.index.to(self.device),
+                             tuple(None if w is None else w.to(self.device) for w in rows.weights))  # fmt: skip
         where = f"{run['method']} {json.dumps(run['options'], sort_keys=True)}"
         where += " +input_rows" if rows is not None else ""
         report.bound_runs += 1
@@ -916,7 +929,7 @@ class NetworkCase:
     def payload(self, run: dict, rows: InputRows | None, box: int) -> dict:
         """What a reproduction needs: spec, weights, boxes, method, options."""
         return {
-            "what": "network", "spec": self.spec, "state_dict": self.net.state_dict(),
+            "what": "network", "spec": self.spec, "state_dict": cpu_state(self.net),
             "dtype": str(self.dtype), "lower": self.lows, "upper": self.highs, "box": box,
             "method": run["method"], "options": run["options"], "input_rows": rows,
         }  # fmt: skip
@@ -932,11 +945,12 @@ class NetworkCase:
 
 
 def fuzz_network(
-    index: int, seed: int, samples: int, dtype: torch.dtype, report: Report, out: Path | None
-) -> None:
+    index: int, seed: int, samples: int, dtype: torch.dtype, report: Report, out: Path | None,
+    device: str = "cpu",
+) -> None:  # fmt: skip
     """One random network: every method with its default options, then four random runs
     (random method and options)."""
-    case = NetworkCase(index, seed, samples, dtype)
+    case = NetworkCase(index, seed, samples, dtype, device)
     report.networks += 1
     report.network_samples += case.n_samples
     runs = [{"method": m, "options": {"alpha_iterations": 3} if m == "alpha-crown" else {},
@@ -1045,6 +1059,13 @@ def draw_loop(rng: random.Random, seed: int, task, dtype: torch.dtype) -> dict:
     bounded = rng.random() < 0.85
     ctrl_spec = draw_spec(rng, [image], task.action_dim, rng.randint(1, 3),
                           final="tanh" if bounded else None)  # fmt: skip
+    if math.prod(image) > 512:  # the drone's 64x64 images: a dense layer first keeps CROWN cheap
+        width = rng.randint(2, 8)
+        ctrl_spec = draw_spec(rng, [[width]], task.action_dim, rng.randint(1, 3),
+                              final="tanh" if bounded else None)  # fmt: skip
+        ctrl_spec.update(inputs=[image], pre=[[]])
+        ctrl_spec["body"][:0] = [{"kind": "view"}, {"kind": "linear", "in": math.prod(image),
+                                                     "out": width}]  # fmt: skip
     if not bounded and rng.random() < 0.7:
         ctrl_spec["body"].append({"kind": "lit", "ops": [["mul", rng.choice([3.0, 5.0])]]})
     gen = torch.Generator().manual_seed(seed)
@@ -1089,8 +1110,9 @@ def loop_samples(task, lo: Tensor, hi: Tensor, K: int, m: int, gen: torch.Genera
 
 
 def fuzz_loop(
-    index: int, seed: int, dtype: torch.dtype, report: Report, out: Path | None, m: int = 16
-) -> None:
+    index: int, seed: int, dtype: torch.dtype, report: Report, out: Path | None, m: int = 16,
+    device: str = "cpu",
+) -> None:  # fmt: skip
     """One random closed loop: reach, then containment and falsification attacks."""
     from spvt_rl.verify.reach import reach
 
@@ -1108,7 +1130,9 @@ def fuzz_loop(
     where = (f"{task.name} {loop['method']} coupled={loop['coupled']} "
              f"split={loop['split_widths']} {loop['options']}")  # fmt: skip
     try:
-        res = reach(gen, ctrl, task, loop["lo"], loop["hi"], loop["K"], loop["method"],
+        dev = torch.device(device)
+        res = reach(gen.to(dev), ctrl.to(dev), task, loop["lo"].to(dev), loop["hi"].to(dev),
+                    loop["K"], loop["method"],
                     coupled=loop["coupled"], split_widths=loop["split_widths"],
                     max_pieces=loop["max_pieces"], **loop["options"])  # fmt: skip
     except (BoundsError, ValueError, NotImplementedError) as err:
@@ -1117,6 +1141,8 @@ def fuzz_loop(
     except Exception as err:
         report.errors.append(f"loop {index} {where}: {_short(err)}")
         return
+    res = dataclasses.replace(res, **{f.name: getattr(res, f.name).cpu()
+                                      for f in dataclasses.fields(res)})  # fmt: skip
     g = torch.Generator().manual_seed(seed + 3)
     s0, zs = loop_samples(task, loop["lo"], loop["hi"], loop["K"], m, g)
     states, actions = ld_rollout(task, gen64, ctrl64, LD.cast(to_numpy(s0)),
@@ -1124,8 +1150,8 @@ def fuzz_loop(
     report.loop_trajectories += s0.shape[0]
     report.loop_states += states.shape[0] * states.shape[1]
     B = loop["lo"].shape[0]
-    context = {"task": task.name, "loop": loop, "gen_state": gen.state_dict(),
-               "ctrl_state": ctrl.state_dict(), "dtype": str(dtype), "s0": s0, "zs": zs}  # fmt: skip
+    context = {"task": task.name, "loop": loop, "gen_state": cpu_state(gen),
+               "ctrl_state": cpu_state(ctrl), "dtype": str(dtype), "s0": s0, "zs": zs}  # fmt: skip
     found = containment(res, states, actions, B, m)
     found += sampled_safety(task, res, states, B, m)
     found += falsified(task, res, gen64, ctrl64, loop, seed)
@@ -1216,6 +1242,7 @@ def fuzz(
     out: Path | None = None,
     minutes: float | None = None,
     progress: bool = False,
+    device: str = "cpu",
 ) -> Report:
     """Fuzz `networks` random networks then `loops` closed loops (fewer when `minutes` runs
     out: networks get the first three quarters of the time)."""
@@ -1227,13 +1254,13 @@ def fuzz(
     for i in range(networks):
         if time.monotonic() - start > net_limit:
             break
-        fuzz_network(i, seed * 1_000_003 + i, samples, dtype, report, out)
+        fuzz_network(i, seed * 1_000_003 + i, samples, dtype, report, out, device)
         _tick(bar, report)
     bar = _bar(loops, "closed loops", progress)
     for i in range(loops):
         if time.monotonic() - start > limit:
             break
-        fuzz_loop(i, seed * 1_000_003 + 500_000 + i, dtype, report, out)
+        fuzz_loop(i, seed * 1_000_003 + 500_000 + i, dtype, report, out, device=device)
         _tick(bar, report)
     return report
 
@@ -1304,7 +1331,7 @@ def summary(report: Report, seconds: float) -> str:
 
 def replay(path: Path) -> None:
     """Rerun a network reproduction and print its bound and the 256-bit reference."""
-    p = torch.load(path, weights_only=False)
+    p = torch.load(path, map_location="cpu", weights_only=False)
     if p["what"] != "network":
         print(json.dumps(p["detail"]), p["task"], p["loop"]["method"], p["loop"]["coupled"])
         return
@@ -1340,18 +1367,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("outputs/fuzz_soundness"))
     parser.add_argument("--dtype", choices=["float64", "float32"], default="float64")
     parser.add_argument("--minutes", type=float, default=None, help="time limit")
-    parser.add_argument("--device", default="cpu", help="only cpu is supported")
+    parser.add_argument("--device", default="cpu", help="where the bounds are computed")
     parser.add_argument("--replay", type=Path, default=None, help="rerun a reproduction")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     if args.replay is not None:
         replay(args.replay)
         return 0
-    if args.device != "cpu":
-        parser.error("the reference evaluation runs on the CPU; --device cpu only")
     start = time.monotonic()
     report = fuzz(args.seed, args.networks, args.loops, args.samples,
-                  getattr(torch, args.dtype), args.out, args.minutes, progress=True)  # fmt: skip
+                  getattr(torch, args.dtype), args.out, args.minutes, progress=True,
+                  device=args.device)  # fmt: skip
     print(summary(report, time.monotonic() - start))
     return 1 if report.violations or report.errors else 0
 
