@@ -34,6 +34,7 @@ from spvt_rl.runtime import make_generator, resolve_device, seed_everything
 from spvt_rl.stages import Stage, make_stage
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
+from spvt_rl.tasks.env import make_task_env
 from spvt_rl.trainers.imitation import ImitationSettings, ImitationTrainer
 from spvt_rl.trainers.ppo_anchor import PPOSettings, train_ppo_anchor
 
@@ -296,30 +297,6 @@ def init_to_constant_output(controller: nn.Module, output: Tensor, gain: float =
 
 
 # ---- closed-loop summary -----------------------------------------------------------------------
-def make_task_env(
-    task: Task,
-    num_envs: int,
-    *,
-    obs: str = "camera",
-    generator: nn.Module | None = None,
-    seed: int = 0,
-    device: str | torch.device = "cpu",
-    max_steps: int | None = None,
-):
-    """The task's batched TorchRL env (`spvt_rl.tasks.env.SPVTEnv`)."""
-    from spvt_rl.tasks.env import SPVTEnv
-
-    return SPVTEnv(
-        task,
-        obs=obs,
-        generator=generator,
-        batch_size=int(num_envs),
-        episode_length=max_steps,
-        seed=int(seed),
-        device=device,
-    )
-
-
 @torch.no_grad()
 def closed_loop_rollout(
     task: Task,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import random
 
 import numpy as np
@@ -14,6 +15,11 @@ def seed_everything(seed: int) -> torch.Generator:
     np.random.seed(seed % (2**32))  # noqa: NPY002 (libraries that use the global state)
     torch.manual_seed(seed)
     return torch.Generator().manual_seed(seed)
+
+
+def derived_seed(seed: int, tag: str) -> int:
+    """A seed for the stream `tag`, independent of other tags' streams for the same seed."""
+    return int(hashlib.sha256(f"{tag}:{int(seed)}".encode()).hexdigest()[:15], 16)
 
 
 def make_generator(seed: int, device: str | torch.device = "cpu") -> torch.Generator:

@@ -19,7 +19,6 @@ the stopped run on the same held-out states.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import shlex
@@ -38,7 +37,13 @@ from spvt_rl import atomic
 from spvt_rl.config import hydra_command, override_arg, to_container
 from spvt_rl.loggers import close_logger, make_logger
 from spvt_rl.models.checkpoint import load_checkpoint, load_state_into, save_checkpoint
-from spvt_rl.runtime import make_generator, resolve_device, resolve_dtype, seed_everything
+from spvt_rl.runtime import (
+    derived_seed,
+    make_generator,
+    resolve_device,
+    resolve_dtype,
+    seed_everything,
+)
 from spvt_rl.stages import make_stage
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
@@ -55,11 +60,6 @@ StateDraw = Callable[[int, torch.Generator], Tensor]
 
 # training-config entries that do not change what is trained (excluded from the checkpoint key)
 _NOT_IN_KEY = ("resume", "spv", "spv_seed", "threads", "progress", "stop_after")
-
-
-def derived_seed(seed: int, tag: str) -> int:
-    """A seed for the stream `tag`, independent of other tags' streams for the same seed."""
-    return int(hashlib.sha256(f"{tag}:{int(seed)}".encode()).hexdigest()[:15], 16)
 
 
 # ---- initial states ------------------------------------------------------------------------------

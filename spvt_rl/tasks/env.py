@@ -194,3 +194,25 @@ class SPVTEnv(EnvBase):
         if self.camera is not None:
             self.camera.close()
         super().close(raise_if_closed=raise_if_closed)
+
+
+def make_task_env(
+    task: Task,
+    num_envs: int,
+    *,
+    obs: str = "camera",
+    generator: nn.Module | None = None,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    max_steps: int | None = None,
+) -> SPVTEnv:
+    """The task's batched TorchRL env: `num_envs` copies, observing `obs` (camera | generator)."""
+    return SPVTEnv(
+        task,
+        obs=obs,
+        generator=generator,
+        batch_size=int(num_envs),
+        episode_length=max_steps,
+        seed=int(seed),
+        device=device,
+    )

@@ -34,7 +34,9 @@ from spvt_rl.config import to_container
 from spvt_rl.loggers import log_scalars
 from spvt_rl.models.checkpoint import load_checkpoint
 from spvt_rl.objectives import SafetyLoss
+from spvt_rl.runtime import derived_seed
 from spvt_rl.tasks.base import Task
+from spvt_rl.tasks.env import make_task_env
 from spvt_rl.trainers.curriculum import Curriculum
 from spvt_rl.trainers.ppo_common import make_collector, make_ppo_modules, ppo_update
 from spvt_rl.trainers.supervised import (
@@ -162,9 +164,6 @@ class PPOSafetySPVT:
         image_eps: float,
         bound_options: Mapping[str, Any] | None,
     ) -> PPOSafetySPVT:
-        from spvt_rl.train import derived_seed
-        from spvt_rl.trainers.supervised import AdaptiveSettings
-
         values: dict[str, Any] = {}
         for section in ("trainer", "train", "loss"):
             values.update(to_container(cfg.get(section)) or {})
@@ -256,8 +255,6 @@ class PPOSafetySPVT:
         return out.select("loss_safety")
 
     def make_env(self):
-        from spvt_rl.pretrain import make_task_env
-
         s = self.settings
         return make_task_env(
             self.task, s.num_envs, obs=s.obs,
