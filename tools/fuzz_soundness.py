@@ -682,6 +682,8 @@ def draw_run(rng: random.Random, method: str | None, dtype: torch.dtype) -> dict
     """A method and random options (`method` None: random method too)."""
     method = method or rng.choice(METHODS)
     opts: dict[str, Any] = {"max_batch": rng.choice([None, None, 1, 2])}
+    if rng.random() < 0.3:
+        opts["max_spec"] = rng.choice([1, 3])
     if method != "ibp":
         opts.update(
             intersect=rng.random() < 0.6,
@@ -1183,7 +1185,7 @@ def containment(res, states: np.ndarray, actions: np.ndarray, B: int, m: int) ->
         if (excess > 0).any():
             t, b, i, j = np.unravel_index(int(np.argmax(excess)), excess.shape)
             a = float(excess[t, b, i, j])
-            detail = {"step": int(t), "box": int(b), "sample": int(i), "coord": int(j),
+            detail = {"kind": kind, "step": int(t), "box": int(b), "sample": int(i), "coord": int(j),
                       "value": float(v[t, b, i, j]), "box_lo": float(lo[t, b, j]),
                       "box_hi": float(hi[t, b, j])}  # fmt: skip
             found.append((kind, a, a / max(abs(float(v[t, b, i, j])), 1e-300), detail))
@@ -1329,11 +1331,40 @@ def summary(report: Report, seconds: float) -> str:
     return "\n".join(lines)
 
 
+def replay_loop(p: dict) -> None:
+    """Rerun a closed-loop reproduction: reach, the extended-precision rollouts, the box."""
+    from spvt_rl.verify.reach import reach
+
+    dtype = getattr(torch, p["dtype"].replace("torch.", ""))
+    task, loop, nets = make_task(p["task"]), p["loop"], []
+    for key in ("gen", "ctrl"):
+        net = build_net(loop[f"{key}_spec"]).to(dtype).eval()
+        net.load_state_dict(p[f"{key}_state"])
+        nets.append(net)
+    res = reach(*nets, task, loop["lo"], loop["hi"], loop["K"], loop["method"],
+                coupled=loop["coupled"], split_widths=loop["split_widths"],
+                max_pieces=loop["max_pieces"], **loop["options"])  # fmt: skip
+    exact = [as_dtype(n, dtype)[1] for n in nets]
+    zs = [LD.cast(to_numpy(z)) for z in p["zs"]]
+    states, actions = ld_rollout(task, *exact, LD.cast(to_numpy(p["s0"])), zs)
+    d = p["detail"]
+    print(f"{p['task']} {loop['method']} coupled={loop['coupled']} K={loop['K']}: {d}")
+    if "coord" in d:
+        m = states.shape[1] // loop["lo"].shape[0]
+        values = states if d["kind"] == "state" else actions
+        v = values[d["step"], d["box"] * m + d["sample"], d["coord"]]
+        lo, hi = (
+            (res.lower, res.upper) if values is states else (res.action_lower, res.action_upper)
+        )
+        print(f"value {v!r} box [{float(lo[d['step'], d['box'], d['coord']])!r}, "
+              f"{float(hi[d['step'], d['box'], d['coord']])!r}] (verified {res.verified_steps})")  # fmt: skip
+
+
 def replay(path: Path) -> None:
-    """Rerun a network reproduction and print its bound and the 256-bit reference."""
+    """Rerun a reproduction: a network's bound against the 256-bit reference, or a loop."""
     p = torch.load(path, map_location="cpu", weights_only=False)
     if p["what"] != "network":
-        print(json.dumps(p["detail"]), p["task"], p["loop"]["method"], p["loop"]["coupled"])
+        replay_loop(p)
         return
     dtype = getattr(torch, p["dtype"].replace("torch.", ""))
     net = build_net(p["spec"]).to(dtype).eval()
