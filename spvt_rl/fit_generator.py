@@ -150,7 +150,12 @@ def generator_arch(
     if g["kind"] == "mlp":
         return {"kind": "mlp_generator", **common, "hidden": [int(h) for h in g["hidden"]]}
     if g["kind"] == "additive":
-        return {"kind": "additive_generator", **common, "hidden": [int(h) for h in g["hidden"]]}
+        return {
+            "kind": "additive_generator",
+            **common,
+            "hidden": [int(h) for h in g["hidden"]],
+            "scene_activation": str(g["scene_activation"]),
+        }
     if g["kind"] == "cnn":
         return {
             "kind": "cnn_generator",

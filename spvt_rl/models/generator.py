@@ -65,6 +65,10 @@ class AdditiveLatentGenerator(nn.Module):
     that is insensitive to the nuisance directions (W1 W small) gets a tight certificate. The
     price is expressiveness: z can only add a state-independent pattern (brightness, haze and
     texture shifts). Layers: `scene` (the state MLP) and `latent` (W, no bias).
+
+    `scene_activation="none"` drops the scene's output Tanh (images are then not clipped to
+    [-1, 1], the data keeps them close): generator + MLP controller is then a pure ReLU chain
+    in real arithmetic, which the bound engine's fast dense-chain pass can take.
     """
 
     def __init__(
@@ -74,11 +78,15 @@ class AdditiveLatentGenerator(nn.Module):
         image_shape: Sequence[int],
         hidden: Sequence[int] = (256, 256),
         condition_scale: Sequence[float] | None = None,
+        scene_activation: str = "tanh",
     ) -> None:
         super().__init__()
+        if scene_activation not in ("tanh", "none"):
+            raise ValueError(f"scene_activation must be 'tanh' or 'none', got {scene_activation!r}")
         self.latent_dim = int(latent_dim)
         self.condition_dim = int(condition_dim)
         self.image_shape = tuple(int(x) for x in image_shape)
+        self.scene_activation = scene_activation
         out_dim = 1
         for x in self.image_shape:
             out_dim *= x
@@ -87,7 +95,9 @@ class AdditiveLatentGenerator(nn.Module):
         for h in hidden:
             layers += [nn.Linear(width, int(h)), nn.ReLU()]
             width = int(h)
-        layers += [nn.Linear(width, out_dim), nn.Tanh()]
+        layers.append(nn.Linear(width, out_dim))
+        if scene_activation == "tanh":
+            layers.append(nn.Tanh())
         self.scene = nn.Sequential(*layers)
         self.latent = nn.Linear(self.latent_dim, out_dim, bias=False)
         scale = (

@@ -8,7 +8,7 @@ task's `expert_output(s)` in [-1, 1], the same normalised action the controller 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -51,8 +51,12 @@ class ImitationTrainer:
         settings: ImitationSettings,
         rng: torch.Generator,
         logger: Any | None = None,
+        after_step: Callable[[nn.Module], Any] | None = None,
     ) -> None:
+        """`after_step(controller)` runs after every optimiser step (projected gradient, e.g.
+        `LatentProjection.project_`)."""
         self.controller = controller
+        self.after_step = after_step
         self.settings = settings
         self.rng = rng
         self.logger = logger
@@ -139,6 +143,8 @@ class ImitationTrainer:
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 self.opt.step()
+                if self.after_step is not None:
+                    self.after_step(self.controller)
                 total += float(loss.detach()) * idx.numel()
                 count += idx.numel()
             self.epoch += 1
