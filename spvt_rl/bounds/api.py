@@ -107,7 +107,10 @@ def compute_bounds(
             called as `module(*inputs)`. BatchNorm/Dropout must be in eval mode.
         lower, upper: `[B, ...]` tensors (or tuples of them, one per forward argument) with
             `lower <= upper`; one dtype and device. float64 boxes compute in float64 even for
-            float32 modules.
+            float32 modules. Bounds hold for the real-number network (weights and literals as
+            exact reals): every bound carries a rounding budget in the boxes' dtype (float32
+            boxes: float32's unit roundoff), see `spvt_rl.bounds.rounding`. A module whose
+            parameters are more precise than the boxes is refused (its weights would round).
         method: `ibp`, `crown` (CROWN intermediates and output), `crown-ibp` (IBP
             intermediates, CROWN output) or `alpha-crown` (CROWN intermediates, output bounds
             optimised over the relaxation parameters, starting from CROWN).
@@ -123,7 +126,12 @@ def compute_bounds(
         max_spec: at most this many neurons per backward pass (default: from the budget).
         memory_budget_mb: target size of one coefficient tensor when choosing `max_spec`.
         sparse: bound a pre-activation that feeds only ReLUs by CROWN only where IBP cannot
-            prove the neuron stable (exactly the same result, much less work).
+            prove the neuron stable; the stable ones keep their IBP bounds (much less work).
+            Their relaxation is exact either way, but the result is not always the same as
+            with `sparse=False`: there those neurons take CROWN bounds, which (without
+            `intersect_intermediate`) can be looser than IBP, even unstable, and the IBP
+            terms of later layers change with them, so the two results can differ slightly
+            in either direction. Both are sound.
         crown_max_neurons: pre-activation layers that would need CROWN bounds for more
             neurons than this keep their IBP bounds instead (sound, looser, much faster on
             large convolutional layers). None: no cap.

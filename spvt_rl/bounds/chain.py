@@ -15,6 +15,20 @@ c . h_k then relaxes only the unstable columns, layer by layer from the top, exa
 does, and concretises over the input box at the end. The arithmetic is the same as the generic
 pass up to rounding, but the per-row work shrinks from the full layer widths to the unstable
 counts, and the relaxation only touches those columns.
+
+Floating point (see `spvt_rl.bounds.rounding`). Per layer and sample the path keeps
+H_k = |P_k|^T V (the sum of |terms| of h_k in the variable form, V bounds on |v|: 1, |x|,
+|a_U|) and delta_k >= |stored P_k v + q_k - real h_k| (the rounding of the products that built
+P_k, and of the prefix ops and folded constants), both cheap vector recursions next to P_k. A
+bounded row carries its rounding budget: layer-wise steps add what the generic backward pass
+adds (|lam| . budget vectors on the node values); in the variable form the row also keeps S,
+a bound on the sum of |terms| of the function it represents (it grows by |coef| . g_j at each
+relaxed layer, g_j = max|slope| H_j + max|intercept|), and each GEMM of length n adds
+gamma_n S, each relaxation its step budget and |coef| . max|slope| delta_j; the concretisation
+adds gamma_n S, and the total is subtracted (rounded down) from the row's lower bound.
+The float32 rows of `row_precision="float32"` keep their own budget (below): its 1 % slack
+(the factors 1.01 on a budget of at least float32's u times the same sums) is far more than
+the float64 errors of the stored P and of the final float64 concretisation.
 """
 
 from __future__ import annotations
@@ -29,6 +43,7 @@ from spvt_rl.bounds.ops.activation import ActivationOp, ReLUOp
 from spvt_rl.bounds.ops.base import AffineOp, ConstantOp, InputOp, Op, flat_sum
 from spvt_rl.bounds.ops.linear import DenseOp, ScaleOp
 from spvt_rl.bounds.ops.structure import ConcatOp, ReshapeOp
+from spvt_rl.bounds.rounding import gamma, magnitude, round_down, unit
 
 STRATEGIES = ("auto", "variables", "layers")
 U32 = 2.0**-24  # unit roundoff of float32
@@ -105,10 +120,15 @@ def box_exact(graph: BoundGraph, node: int) -> bool:
     return True
 
 
-def affine_coefficients(ops: list[Op], graph: BoundGraph, start: int) -> tuple[Tensor, Tensor]:
+def affine_coefficients(
+    ops: list[Op], graph: BoundGraph, start: int, prop=None
+) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
     """P [N, n_in] and q [N] with node `start` = P x + q, x the flattened concatenated inputs.
 
-    Only valid when no activation lies between the inputs and `start`.
+    Only valid when no activation lies between the inputs and `start`. With `prop` (a
+    Propagator) also returns delta [B, N], a bound on |P x + q - start(x)| over the box for
+    the real-number ops (the rounding of the steps through the prefix ops, and the errors
+    their constants carry).
     """
     op = ops[start]
     n = op.shape[0]
@@ -118,6 +138,10 @@ def affine_coefficients(ops: list[Op], graph: BoundGraph, start: int) -> tuple[T
     if op.bias is not None:
         bias = bias + op.bias
     per_input: dict[int, Tensor] = {}
+    delta: Tensor | float = 0.0
+    if prop is not None:
+        with torch.no_grad():
+            delta = _dense_error(op, prop)
     for node in graph.ancestors(start)[::-1]:
         if node == start or node not in acc:
             continue
@@ -127,17 +151,57 @@ def affine_coefficients(ops: list[Op], graph: BoundGraph, start: int) -> tuple[T
             per_input[cur.index] = A.flatten(2)
         elif isinstance(cur, ConstantOp):
             bias = bias + flat_sum(A * cur.value)
+            if prop is not None:
+                with torch.no_grad():
+                    g = gamma(_numel(cur.shape) + 2, A.dtype)
+                    delta = delta + g * flat_sum(A.abs() * cur.value.abs())
         else:
             A_ins, b = cur.backward(A)
+            if prop is not None:
+                with torch.no_grad():
+                    bud = prop.budget(node)
+                    if bud is not None:
+                        delta = delta + _abs_rows(A, bud)
             for j, A_j in zip(cur.inputs, A_ins):
+                if j in acc and prop is not None:
+                    with torch.no_grad():
+                        m = prop.magnitude(j)
+                        e = _abs_rows(acc[j], m) + _abs_rows(A_j, m)
+                        delta = delta + 1.01 * unit(A.dtype) * e
                 acc[j] = A_j if j not in acc else acc[j] + A_j
             if b is not None:
                 bias = bias + b
+                if prop is not None:  # the additions into the bias
+                    with torch.no_grad():
+                        delta = delta + 2 * unit(A.dtype) * (bias.abs() + b.abs())
     blocks = []
     for k in range(graph.num_inputs):
         size = _numel(next(o.shape for o in ops if isinstance(o, InputOp) and o.index == k))
         blocks.append(per_input.get(k, torch.zeros(1, n, size, dtype=w.dtype, device=w.device)))
-    return torch.cat(blocks, -1), bias
+    if prop is None:
+        return torch.cat(blocks, -1), bias
+    if not isinstance(delta, Tensor):
+        delta = torch.zeros(prop.batch, n, dtype=w.dtype, device=w.device)
+    return torch.cat(blocks, -1), bias, delta.expand(prop.batch, n)
+
+
+def _dense_error(op: DenseOp, prop) -> Tensor | float:
+    """|real - stored| effect of a dense op's own constants (folded scales), [B, N] or 0."""
+    e: Tensor | float = 0.0
+    if op.weight_err is not None:
+        e = prop.magnitude(op.inputs[0]) @ op.weight_err.T
+    if op.bias_err is not None:
+        e = e + op.bias_err
+    return e
+
+
+def _abs_rows(A: Tensor, M: Tensor) -> Tensor:
+    """|A| . M for shared or per-sample rows A [Bx, R, *shape], M [B, *shape] -> [B, R]."""
+    A2 = A.flatten(2).abs()
+    M2 = M.flatten(1)
+    if A2.shape[0] == 1:
+        return M2 @ A2[0].T
+    return torch.bmm(A2, M2.unsqueeze(-1)).squeeze(-1)
 
 
 @dataclass
@@ -186,6 +250,8 @@ class ChainPath:
         self.index: dict[int, tuple[Tensor, Tensor]] = {}  # unstable neuron ids, valid mask
         self.counts: dict[int, Tensor] = {}  # unstable neurons per sample
         self.full_rel: dict[int, tuple[Tensor, Tensor, Tensor, Tensor]] = {}
+        self.mterms: dict = {}  # magnitude_terms / relax_terms
+        self.delta0: Tensor | None = None
         # float32 rows of a float64 pass: products in float32, minus their rounding budget
         self.low = row_precision == "float32" and self.x_lo.dtype == torch.float64
         self.cache32: dict[tuple, object] = {}
@@ -200,8 +266,11 @@ class ChainPath:
         """[Bx, 1 + W_k, N_k] coefficients of dense layer k's outputs (builds earlier layers)."""
         if k not in self.PT:
             if k == 0:
-                P, q = affine_coefficients(self.ops, self.prop.graph, self.chain.dense[0])
+                P, q, delta = affine_coefficients(
+                    self.ops, self.prop.graph, self.chain.dense[0], self.prop
+                )
                 self.PT[0] = torch.cat([q.unsqueeze(1), P.transpose(1, 2)], 1)
+                self.delta0 = delta
             else:
                 self.finalize(k - 1)
                 self.PT[k] = self._next(k)
@@ -297,6 +366,70 @@ class ChainPath:
             stable, W_u = stable.expand(bx, -1, -1), W_u.expand(bx, -1, -1)
         return torch.cat([stable, W_u], 1)
 
+    # --- rounding budget (float64 rows and the output) -----------------------------------
+    def _var_magnitudes(self, k: int) -> Tensor:
+        """[B, 1 + W_k]: bounds on |v| in layer k's variable layout (1 for the constant, the
+        inputs, then each earlier layer's unstable activations; 0 on padding slots)."""
+        key = ("V", k)
+        if key not in self.mterms:
+            with torch.no_grad():
+                if k == 0:
+                    ones = torch.ones_like(self.x_lo[:, :1])
+                    V = torch.cat([ones, magnitude(self.x_lo, self.x_hi)], 1)
+                else:
+                    idx, vmask = self.index[k - 1]
+                    a = self.prop.magnitude(self.chain.acts[k - 1])
+                    a_u = torch.gather(a, 1, idx.expand(a.shape[0], -1)) * vmask
+                    V = torch.cat([self._var_magnitudes(k - 1), a_u], 1)
+            self.mterms[key] = V
+        return self.mterms[key]
+
+    def magnitude_terms(self, k: int) -> tuple[Tensor, Tensor]:
+        """(H_k, delta_k), [B, N_k]: H_k = |P_k|^T V (the sum of |terms| of h_k in the variable
+        form) and delta_k >= |stored P_k v + q_k - real h_k| over the box."""
+        if k in self.mterms:
+            return self.mterms[k]
+        PT = self.layer(k)
+        with torch.no_grad():
+            dense = self.ops[self.chain.dense[k]]
+            V = self._var_magnitudes(k)
+            A = PT.abs()
+            H = V @ A[0] if A.shape[0] == 1 else torch.bmm(V.unsqueeze(1), A)[:, 0]
+            H = 1.01 * H  # (the rounding of this sum of non-negative terms)
+            if k == 0:
+                delta = self.delta0
+            else:
+                H_prev, d_prev = self.magnitude_terms(k - 1)
+                sig = self.sigma[k - 1].abs()
+                absW = dense.weight.abs()
+                # the GEMM that built P_k's stable part (sigma's product, N_{k-1} terms), the
+                # bias addition, the error P_{k-1} carried, and the dense op's own constants
+                g_prev = gamma(absW.shape[1] + 2, H.dtype)
+                delta = (sig * (d_prev + g_prev * H_prev)) @ absW.T + unit(H.dtype) * H
+                delta = 1.01 * (delta + _dense_error(dense, self.prop))
+        self.mterms[k] = (H, delta)
+        return self.mterms[k]
+
+    def relax_terms(self, k: int) -> tuple[Tensor, Tensor, Tensor]:
+        """Per unit |coefficient| on layer k's activation, [B, N_k] each: its sum of |terms|
+        in the variable form through the relaxation (max|slope| H + max|intercept|), the
+        representation error max|slope| delta, and the budget of one relaxation step (the
+        products, the stored differences lw - uw, lb - ub, the intercept sums)."""
+        key = ("g", k)
+        if key not in self.mterms:
+            H, delta = self.magnitude_terms(k)
+            act = self.chain.acts[k]
+            rel = self.prop.relaxation(act)
+            with torch.no_grad():
+                w = torch.maximum(rel.lw.abs(), rel.uw.abs())[:, 0]
+                g = w * H
+                for t in (rel.lb, rel.ub):
+                    if t is not None:
+                        g = g + t.abs()[:, 0]
+                step = 8 * self.prop.relaxation_budget(act)
+                self.mterms[key] = (1.01 * g, w * delta, step)
+        return self.mterms[key]
+
     # --- bounding ----------------------------------------------------------------------------
     def rows(
         self, node: int, idx: Tensor, valid: Tensor | None = None, sides: str = "both"
@@ -339,7 +472,11 @@ class ChainPath:
                 S = torch.bmm(self._magnitudes(gi, k).unsqueeze(1), C.abs())[:, 0]
                 val = self._substitute32(C.float(), k - 1, gi, (S * U32 * 1.01).float(), S.float())
             else:
-                val = self._substitute(C, k - 1, gi)
+                H_k, d_k = self.magnitude_terms(k)
+                at = torch.cat([cols] * blocks, 1).expand(G.numel(), -1)
+                S = torch.gather(H_k[G], 1, at)
+                err = torch.gather(d_k[G], 1, at)
+                val = self._substitute(C, k - 1, gi, S, err)
             span = torch.arange(rg, device=G.device)
             out[G[:, None], torch.cat([span, r + span]) if blocks == 2 else span] = val
         return out
@@ -362,7 +499,7 @@ class ChainPath:
                 eye = torch.eye(n, dtype=out.dtype, device=out.device)
                 lam = torch.cat([eye, -eye]).expand(G.numel(), -1, -1)
                 const = lam.new_zeros(lam.shape[:2])
-                out[G] = self._through_layers(G, gi, lam, const, k, 0)
+                out[G] = self._through_layers(G, gi, lam, const, k, 0, const.clone())
                 continue
             # a_k = sigma * h_k for stable neurons and its own variable for unstable ones
             PT = self.layer(k)
@@ -375,7 +512,14 @@ class ChainPath:
             onehot.scatter_(2, target.expand(g, -1).unsqueeze(-1), 1.0)
             E[:, w:, :n] = onehot[..., :n]
             E[..., n:] = -E[..., :n]
-            out[G] = self._substitute(E, k, gi)
+            with torch.no_grad():
+                H_k, d_k = self.magnitude_terms(k)
+                sg = sigma[G].abs()
+                unstable = (sigma[G] == 0).to(sg.dtype)
+                a_k = self.prop.magnitude(self.chain.acts[k])[G]
+                S = sg * H_k[G] + unstable * a_k  # |E|^T V
+                err = sg * (d_k[G] + unit(PT.dtype) * H_k[G])  # P's error, sigma's product
+            out[G] = self._substitute(E, k, gi, torch.cat([S, S], 1), torch.cat([err, err], 1))
         return out
 
     def group_list(self, top: int, rows: int) -> list[Tensor]:
@@ -492,28 +636,55 @@ class ChainPath:
             const = (dense.bias[rows] * sign).expand(G.numel(), -1)
         else:
             const = lam.new_zeros(lam.shape[:2])
-        return self._through_layers(G, gi, lam, const, k - 1, switch)
+        return self._through_layers(G, gi, lam, const, k - 1, switch, torch.zeros_like(const))
 
     def _through_layers(
-        self, G: Tensor, gi: int, lam: Tensor, const: Tensor, top: int, switch: int
+        self,
+        G: Tensor,
+        gi: int,
+        lam: Tensor,
+        const: Tensor,
+        top: int,
+        switch: int,
+        err: Tensor,
     ) -> Tensor:
         """Lower bounds [g, R] of `lam . a_top + const` (lam [g, R, N_top]): relax layers top
-        .. switch one by one through the weights, then the variable form below `switch`."""
+        .. switch one by one through the weights, then the variable form below `switch`.
+        err [g, R] is the rows' rounding budget so far; each step here adds what the generic
+        backward pass adds for it (a relaxation, a product with W_i), on the node values."""
+        dt = lam.dtype
         for i in range(top, switch - 1, -1):
             uw, dw, ub, db = (t[G] for t in self._relaxation_terms(i))
+            step = self.relax_terms(i)[2][G]
+            with torch.no_grad():
+                err = err + torch.bmm(lam.abs(), step.unsqueeze(-1))[..., 0]
             rl = lam.clamp(min=0)
             icpt = torch.bmm(lam, ub.transpose(1, 2)) + torch.bmm(rl, db.transpose(1, 2))
+            with torch.no_grad():
+                err = err + 2 * unit(dt) * (const.abs() + icpt[..., 0].abs())
             const = const + icpt[..., 0]
             lam = lam * uw + rl * dw  # coefficients on h_i
             if i > switch:
-                layer = self.ops[self.chain.dense[i]]
+                node = self.chain.dense[i]
+                with torch.no_grad():
+                    bud = self.prop.budget(node)[G]
+                    err = err + torch.bmm(lam.abs(), bud.unsqueeze(-1))[..., 0]
+                    err = err + 2 * unit(dt) * const.abs()
+                layer = self.ops[node]
                 if layer.bias is not None:
                     const = const + lam @ layer.bias
                 lam = lam @ layer.weight  # one GEMM for the whole group
         block = _take_block(self.layer(switch), G, self.keep[gi][switch], lam.shape[-1])
+        with torch.no_grad():
+            # into the variable form: |terms| |lam|^T H_switch (+ the constant), the GEMM
+            # with P_switch and the error P_switch carries
+            H_s, d_s = (t[G] for t in self.magnitude_terms(switch))
+            S = torch.bmm(lam.abs(), H_s.unsqueeze(-1))[..., 0] + const.abs()
+            err = err + torch.bmm(lam.abs(), d_s.unsqueeze(-1))[..., 0]
+            err = err + gamma(block.shape[-1] + 4, dt) * S
         C = torch.matmul(block, lam.transpose(1, 2))  # [g, s_j, R]
         C = torch.cat([C[:, :1] + const.unsqueeze(1), C[:, 1:]], 1)
-        return self._substitute(C, switch - 1, gi)
+        return self._substitute(C, switch - 1, gi, S, err)
 
     # --- float32 rows with a rounding budget ---------------------------------------------------
     # Every product below runs in float32 on float64 data. Standard floating-point error
@@ -702,17 +873,33 @@ class ChainPath:
             self.cache32[key] = (layer.weight.float(), mag.float())
         return self.cache32[key]
 
-    def _substitute(self, C: Tensor, top: int, gi: int) -> Tensor:
+    def _substitute(self, C: Tensor, top: int, gi: int, S: Tensor, err: Tensor) -> Tensor:
         """Relax the unstable variables of layers top..0 into the inputs, then concretise.
 
         A coefficient c on a variable a with lw h + lb <= a <= uw h + ub becomes
         c uw + relu(c) (lw - uw) on h, and adds c ub + relu(c) (lb - ub) to the constant.
         Works on sample group gi, with every layer's variables trimmed to the group.
+        S [g, R] bounds the rows' sums of |terms| and err [g, R] is their rounding budget so
+        far (see the module docstring); the result is lowered by the final budget.
         """
+        dt = C.dtype
+        G = self.groups[gi]
         for k in range(top, -1, -1):
             PT_u, uw, dw, ub, db = self._block(gi, k)
             start, mk = self.keep[gi][k].numel(), self.m[gi][k]
             coef = C[:, start : start + mk]
+            with torch.no_grad():
+                # |coef| . (g, max|slope| delta, step) at layer k's unstable neurons
+                g_k, hd_k, st_k = self.relax_terms(k)
+                idx, vmask = self.index[k]
+                ids = _take(idx, G)[:, :mk].expand(G.numel(), -1)
+                vm = _take(vmask, G)[:, :mk].unsqueeze(-1)
+                gv = torch.stack([torch.gather(t[G], 1, ids) for t in (g_k, hd_k, st_k)], -1)
+                D = torch.bmm(coef.abs().transpose(1, 2), gv * vm)  # [g, R, 3]
+                S = S + D[..., 0]
+                # the relaxation, the error P_k carries, the GEMM (mk terms) onto the prefix
+                # and the constant's addition
+                err = err + D[..., 2] + D[..., 1] + gamma(mk + 4, dt) * S
             rc = coef.clamp(min=0)
             new = coef * uw
             new.addcmul_(rc, dw)
@@ -727,7 +914,9 @@ class ChainPath:
             val = c @ X[0] - rad @ X[0].abs()
         else:
             val = torch.bmm(c, X) - torch.bmm(rad, X.abs())
-        return C[:, 0] + val[:, 0]
+        with torch.no_grad():  # concretisation (centre and radius rounded too)
+            err = err + gamma(2 * X.shape[1] + 8, dt) * S
+        return round_down(C[:, 0] + val[:, 0] - err, 1.0)
 
 
 def _signed_rows(cols: Tensor, sides: str, dtype: torch.dtype) -> tuple[Tensor, Tensor]:

@@ -7,6 +7,12 @@ CROWN intermediates. The output is then bounded by one more backward pass (CROWN
 optimised version of it (alpha-CROWN), and finally intersected with its IBP bound and with the
 natural range of the last activation.
 
+Floating point: every bound computed here holds for the real-number network (see
+`spvt_rl.bounds.rounding`). IBP images move outward by each op's budget vector; a backward pass
+accumulates, next to its value, |A| . budget for every step it takes (affine ops, relaxations,
+additions of coefficients, the concretisation over the box) and subtracts the total, rounded
+down, from the lower bound it returns.
+
 Work sharing: the batch is the leading dimension of every coefficient tensor, so each layer is
 one large matrix product with the (shared) weight; a pre-activation feeding only ReLUs is
 bounded by CROWN only where IBP cannot prove the neuron stable (a stable ReLU's relaxation is
@@ -26,6 +32,7 @@ from spvt_rl.bounds.graph import BoundGraph
 from spvt_rl.bounds.ops.activation import ActivationOp, Relaxation, ReLUOp
 from spvt_rl.bounds.ops.base import AffineOp, ConstantOp, InputOp, Interval, concretize, flat_sum
 from spvt_rl.bounds.ops.linear import DenseOp
+from spvt_rl.bounds.rounding import gamma, magnitude, round_down, round_up, unit, widen
 
 #: Fewest rows (per sample) for which the dense-chain pass is used instead of the generic one.
 CHAIN_MIN_ROWS = 4
@@ -78,6 +85,9 @@ class Propagator:
         self.settings = settings
         self.batch = boxes[0][0].shape[0]
         self.known: dict[int, Interval] = {}
+        self._mag: dict[int, Tensor] = {}  # max(|lo|, |hi|) of known bounds (no grad)
+        self._bud: dict[int, Tensor | None] = {}  # rounding budget vectors of affine ops
+        self._act_bud: dict[int, Tensor] = {}  # ... and of the cached relaxations
         self._relax: dict[int, Relaxation] = {}
         self._ancestors: dict[int, list[int]] = {}
         self.stats: dict[str, int] = {"rows": 0}
@@ -117,8 +127,15 @@ class Propagator:
                 self.known[i] = (v, v)
             else:
                 ibp = op.ibp(*[self.known[j] for j in op.inputs])
+                if isinstance(op, AffineOp):
+                    ibp = _widen(ibp, self.budget(i))
                 if plain is not None:
-                    plain[i] = op.ibp(*[plain.get(j, self.known[j]) for j in op.inputs])
+                    ins = [plain.get(j, self.known[j]) for j in op.inputs]
+                    plain[i] = op.ibp(*ins)
+                    if isinstance(op, AffineOp):
+                        with torch.no_grad():
+                            bud = op.budget([magnitude(*b) for b in ins])
+                        plain[i] = _widen(plain[i], bud)
                 if i in targets and i != self.graph.output and crown_targets:
                     ibp = self.crown_intermediate(i, ibp)
                 self.known[i] = ibp
@@ -151,11 +168,14 @@ class Propagator:
         idx = spec.index.to(lo.device)
         flat_lo, flat_hi = lo.flatten(1)[:, idx], hi.flatten(1)[:, idx]
         ibp_lo, ibp_hi = flat_lo, flat_hi
+        nodes = {op.index: i for i, op in enumerate(self.ops) if isinstance(op, InputOp)}
         for k, W in enumerate(spec.weights):
             if W is not None:
                 W = W.to(lo.dtype)[None]
-                ibp_lo = ibp_lo + concretize(W, *self.boxes[k])
-                ibp_hi = ibp_hi - concretize(-W, *self.boxes[k])
+                # the concretisation and the sum round: gamma |W| m, then outward
+                bud = self._concretize_budget(W, nodes[k])
+                ibp_lo = round_down(ibp_lo + (concretize(W, *self.boxes[k]) - bud), 1.0)
+                ibp_hi = round_up(ibp_hi - (concretize(-W, *self.boxes[k]) - bud), 1.0)
         if self.settings.final == "ibp":
             return ibp_lo, ibp_hi
         seeds = {}
@@ -176,6 +196,20 @@ class Propagator:
             if b is not None:
                 lo, hi = lo.clamp(max=b), hi.clamp(max=b)
         return lo, hi
+
+    def magnitude(self, j: int) -> Tensor:
+        """[B, *shape] bound on |value| of node j over the box (from its known bounds)."""
+        if j not in self._mag:
+            with torch.no_grad():
+                self._mag[j] = magnitude(*self.known[j])
+        return self._mag[j]
+
+    def budget(self, i: int) -> Tensor | None:
+        """Rounding budget vector of affine op i (None: exact), from its inputs' bounds."""
+        if i not in self._bud:
+            with torch.no_grad():
+                self._bud[i] = self.ops[i].budget([self.magnitude(j) for j in self.ops[i].inputs])
+        return self._bud[i]
 
     def crown_intermediate(self, i: int, ibp: Interval) -> Interval:
         """CROWN bounds of pre-activation node `i` (only unstable neurons if it feeds ReLUs)."""
@@ -321,13 +355,18 @@ class Propagator:
         self.stats["rows"] += idx2.shape[1] * max(idx.shape[0], 1)
         acc: dict[int, Tensor] = {}
         total: Tensor | int = 0
+        # rounding budget: err bounds the effect of every rounded step on the rows;
+        # the additions into `total` err by at most gamma(terms) sum |term|
+        err: Tensor | int = 0
+        terms: list[Tensor] = []
         op = ops[start]
         order = self.ancestors(start)[::-1]
         if isinstance(op, DenseOp) and len(op.shape) == 1:
-            A_in, bias = op.backward_rows(idx2, sign)
+            A_in, bias = op.backward_rows(idx2, sign)  # exact: rows of W and b
             acc[op.inputs[0]] = A_in
             if bias is not None:
                 total = total + bias
+                terms.append(bias)
             order = order[1:]
         else:
             n = _numel(op.shape)
@@ -336,38 +375,83 @@ class Propagator:
             acc[start] = A0.reshape(idx2.shape[0], idx2.shape[1], *op.shape)
         for node, A_seed in self._input_nodes(input_seeds).items():
             if node in order or node in acc:
-                _accumulate(acc, node, A_seed)
+                err = err + self._accumulate(acc, node, A_seed)
             else:  # the output does not read this input: its term is concretised alone
-                total = total + concretize(A_seed, *self.boxes[self.ops[node].index])
+                term = concretize(A_seed, *self.boxes[self.ops[node].index])
+                err = err + self._concretize_budget(A_seed, node)
+                total = total + term
+                terms.append(term)
         for node in order:
             A = acc.pop(node, None)
             if A is None:
                 continue
             op = ops[node]
             if isinstance(op, InputOp):
-                total = total + concretize(A, *self.boxes[op.index])
+                term = concretize(A, *self.boxes[op.index])
+                err = err + self._concretize_budget(A, node)
             elif isinstance(op, ConstantOp):
-                total = total + flat_sum(A * op.value)
+                term = flat_sum(A * op.value)
+                with torch.no_grad():
+                    n = _numel(op.shape)
+                    err = err + gamma(n, dtype) * flat_sum(A.abs() * op.value.abs())
             elif isinstance(op, ActivationOp):
                 if alphas is not None and node in alphas[0]:
                     lo, hi = alphas[1][op.inputs[0]]
                     rel = op.relax_alpha(lo, hi, alphas[0][node])
+                    with torch.no_grad():
+                        bud = _relaxation_budget(rel, self.magnitude(op.inputs[0]).unsqueeze(1))
+                        err = err + flat_sum(A.abs() * bud)
                 else:
                     rel = self.relaxation(node)
-                A_new, bias = _apply_relaxation(A, rel)
-                _accumulate(acc, op.inputs[0], A_new)
-                total = total + bias
+                    with torch.no_grad():
+                        err = err + _abs_dot(A, self.relaxation_budget(node))
+                A_new, term = _apply_relaxation(A, rel)
+                err = err + self._accumulate(acc, op.inputs[0], A_new)
             else:
                 assert isinstance(op, AffineOp)
-                A_ins, bias = op.backward(A)
+                A_ins, term = op.backward(A)
+                bud = self.budget(node)
+                if bud is not None:
+                    with torch.no_grad():
+                        err = err + _abs_dot(A, bud)
                 for j, A_j in zip(op.inputs, A_ins):
                     if A_j is not None:
-                        _accumulate(acc, j, A_j)
-                if bias is not None:
-                    total = total + bias
+                        err = err + self._accumulate(acc, j, A_j)
+            if isinstance(term, Tensor):
+                total = total + term
+                terms.append(term)
         if isinstance(total, int):
             return torch.zeros(self.batch, idx2.shape[1], dtype=dtype, device=device)
-        return total.expand(self.batch, idx2.shape[1])
+        with torch.no_grad():
+            spread = sum(t.abs() for t in terms)
+            err = err + gamma(len(terms), dtype) * spread
+        return round_down(total - err, 1.0).expand(self.batch, idx2.shape[1])
+
+    def _concretize_budget(self, A: Tensor, node: int) -> Tensor:
+        """Rounding of A . c - |A| . r (centre and radius rounded too): gamma |A| . m."""
+        with torch.no_grad():
+            m = self.magnitude(node)
+            return gamma(2 * _numel(self.ops[node].shape), m.dtype) * _abs_dot(A, m)
+
+    def _accumulate(self, acc: dict[int, Tensor], j: int, A: Tensor) -> Tensor | int:
+        """Add A to the coefficients on node j; returns the budget of that addition."""
+        if j not in acc:
+            acc[j] = A
+            return 0
+        with torch.no_grad():
+            m = self.magnitude(j)
+            e = 1.01 * unit(A.dtype) * (_abs_dot(acc[j], m) + _abs_dot(A, m))
+        acc[j] = acc[j] + A
+        return e
+
+    def relaxation_budget(self, n: int) -> Tensor:
+        """Budget vector of the cached relaxation of activation n."""
+        if n not in self._act_bud:
+            rel = self.relaxation(n)
+            with torch.no_grad():
+                m = self.magnitude(self.ops[n].inputs[0])
+                self._act_bud[n] = _relaxation_budget(rel, m.unsqueeze(1))[:, 0]
+        return self._act_bud[n]
 
     def _input_nodes(self, seeds: dict[int, Tensor] | None) -> dict[int, Tensor]:
         """Graph node of each seeded input position."""
@@ -467,8 +551,33 @@ def _select_rows(improved: Tensor, new: Tensor, old: Tensor, batch_dim: int) -> 
     return torch.where(improved.reshape(shape), new, old)
 
 
-def _accumulate(acc: dict[int, Tensor], j: int, A: Tensor) -> None:
-    acc[j] = A if j not in acc else acc[j] + A
+def _widen(bounds: Interval, budget: Tensor | None) -> Interval:
+    return bounds if budget is None else widen(bounds[0], bounds[1], budget)
+
+
+def _abs_dot(A: Tensor, M: Tensor) -> Tensor:
+    """|A| . M per sample and row: A [Bx, R, *shape], M [B, *shape] -> [B, R]."""
+    A2 = A.flatten(2).abs()
+    M2 = M.flatten(1)
+    if A2.shape[0] == 1:
+        return M2 @ A2[0].T
+    return torch.bmm(A2, M2.unsqueeze(-1)).squeeze(-1)
+
+
+def _relaxation_budget(rel: Relaxation, m: Tensor) -> Tensor:
+    """Per unit |coefficient|: the rounding of the new coefficients (one product each,
+    felt at |x| <= m) and of the intercept sums (length n)."""
+    n = _numel(tuple(m.shape[2:]))
+    dtype = m.dtype
+    w = torch.maximum(rel.lw.abs(), rel.uw.abs())
+    bud = 2 * unit(dtype) * w * m
+    b = None
+    for t in (rel.lb, rel.ub):
+        if t is not None:
+            b = t.abs() if b is None else torch.maximum(b, t.abs())
+    if b is not None:
+        bud = bud + gamma(n + 2, dtype) * b
+    return bud
 
 
 def _apply_relaxation(A: Tensor, rel: Relaxation) -> tuple[Tensor, Tensor]:

@@ -30,6 +30,7 @@ from spvt_rl.bounds.ops.linear import (
     fold_scale_into,
 )
 from spvt_rl.bounds.ops.structure import ConcatOp, ReshapeOp, SumOp
+from spvt_rl.bounds.rounding import TRANSCENDENTAL_ULPS, unit
 
 _PROBE_BATCH = 3  # odd on purpose: a reshape that mixes samples cannot keep it as dim 0
 
@@ -140,7 +141,12 @@ class _Builder:
 
     def constant_per_sample(self, value: Any, shape: tuple[int, ...], where: str) -> Tensor:
         """A constant operand as a tensor broadcastable to the per-sample shape."""
-        t = torch.as_tensor(value, device=self.device)
+        if isinstance(value, (bool, int, float)):
+            # A Python number is a real constant: make it in the bound dtype directly (going
+            # through torch's default float32 would bound a slightly different network).
+            t = torch.tensor(float(value), dtype=self.dtype, device=self.device)
+        else:
+            t = torch.as_tensor(value, device=self.device)
         if not t.is_floating_point():
             t = t.to(self.dtype)
         t = self.cast(t).to(self.device)
@@ -336,11 +342,21 @@ class _Builder:
             raise UnsupportedOperationError(f"{where}: input shape {shape} has no channel dim")
         inv = torch.rsqrt(self.cast(m.running_var) + m.eps)
         scale = inv if m.weight is None else self.cast(m.weight) * inv
-        shift = -self.cast(m.running_mean) * scale
+        mean = self.cast(m.running_mean)
+        shift = -mean * scale
+        # rounding of the folded constants against the real BatchNorm: the sum and rsqrt
+        # (a few ulps) and the products; then the shift's product and sum
+        u = unit(self.dtype)
+        scale_err = (2 * TRANSCENDENTAL_ULPS + 8) * u * scale.abs()
+        shift_err = mean.abs() * (scale_err + 2 * u * scale.abs())
         if m.bias is not None:
             shift = shift + self.cast(m.bias)
+            shift_err = shift_err + 2 * u * self.cast(m.bias).abs()
         view = (channels,) + (1,) * (len(shape) - 1)
-        return ScaleOp(inputs, shape, path, scale=scale.reshape(view), shift=shift.reshape(view))
+        return ScaleOp(
+            inputs, shape, path, scale=scale.reshape(view), shift=shift.reshape(view),
+            scale_err=scale_err.reshape(view), shift_err=1.01 * shift_err.reshape(view),
+        )  # fmt: skip
 
     def convert_function(self, node: fx.Node) -> None:
         t = node.target
@@ -440,9 +456,11 @@ class _Builder:
             raise UnsupportedOperationError(f"{where}: multiplying by a constant changes the shape")
         value = self.value[const] if isinstance(const, fx.Node) else const
         c = self.constant_per_sample(value, shape, where)
-        if divide:
+        err = None
+        if divide:  # the reciprocal rounds: its error bound travels with it
             c = 1.0 / c
-        self.add(ScaleOp((self.index[var],), shape, where, scale=c), node)
+            err = 1.01 * unit(self.dtype) * c.abs()
+        self.add(ScaleOp((self.index[var],), shape, where, scale=c, scale_err=err), node)
 
     def concat(self, node: fx.Node, shape, where: str) -> None:
         tensors = node.args[0]
@@ -519,7 +537,21 @@ def build_graph(
     probe_dtype = param.dtype if param is not None and param.is_floating_point() else dtype
     probes = [c[:1].expand(_PROBE_BATCH, *c.shape[1:]).to(probe_dtype) for c in centres]
     _check_modes(module, graph)
+    _check_precision(module, dtype)
     return _Builder(module, dtype, smooth_s_shaped, centres[0].device).build(graph, probes)
+
+
+def _check_precision(module: nn.Module, dtype: torch.dtype) -> None:
+    """Refuse parameters more precise than the bound dtype: casting them would round the
+    weights, and the bounds would describe another network than the real-number one."""
+    eps = torch.finfo(dtype).eps
+    for name, t in list(module.named_parameters()) + list(module.named_buffers()):
+        if t.is_floating_point() and torch.finfo(t.dtype).eps < eps:
+            raise UnsupportedOperationError(
+                f"'{name}' is {t.dtype} but the boxes are {dtype}: casting the module would "
+                f"round its weights; bound in {t.dtype} (pass {t.dtype} boxes) or convert the "
+                "module first"
+            )
 
 
 def _check_modes(module: nn.Module, graph: fx.Graph) -> None:

@@ -91,8 +91,11 @@ def test_crown_is_tighter_than_ibp_and_alpha_tighter_than_crown(carla):
 @pytest.mark.parametrize("intersect", [False, True])
 def test_si_wrappers_bound_like_the_raw_released_layout(carla, intersect):
     pc, states, raw = carla
-    z_lo, z_hi = _latent(states.shape[0])
-    s_ref = states * torch.tensor(SI_TO_REFERENCE_UNITS)
+    # float64 boxes: in float32 the two layouts carry different (sound) rounding budgets, up
+    # to 1e-1 apart on this deep net; the layouts' equivalence is what this test is about
+    states = states.double()
+    z_lo, z_hi = (t.double() for t in _latent(states.shape[0]))
+    s_ref = states * torch.tensor(SI_TO_REFERENCE_UNITS, dtype=torch.float64)
     with torch.no_grad():
         a = compute_bounds(pc, (z_lo, states), (z_hi, states), "crown", intersect=intersect)
         x_lo, x_hi = torch.cat([z_lo, s_ref], 1), torch.cat([z_hi, s_ref], 1)
@@ -100,8 +103,10 @@ def test_si_wrappers_bound_like_the_raw_released_layout(carla, intersect):
     assert torch.allclose(a[0], b[0], atol=1e-4) and torch.allclose(a[1], b[1], atol=1e-4)
 
 
-def test_float32_and_float64_agree_to_well_below_1e4(carla):
-    """Precision headroom for comparing against an independent CROWN implementation."""
+def test_float32_bounds_carry_their_rounding_budget(carla):
+    """float32 bounds carry a worst-case float32 rounding budget (sound for the real-number
+    network): wider than float64 on this 11-layer net, whose float64 budget is
+    ~1e-10. Compare against other CROWN implementations in float64."""
     _, states, raw = carla
     z_lo, z_hi = _latent(states.shape[0])
     s_ref = states * torch.tensor(SI_TO_REFERENCE_UNITS)
@@ -109,5 +114,8 @@ def test_float32_and_float64_agree_to_well_below_1e4(carla):
     with torch.no_grad():
         lb32, ub32 = compute_bounds(raw, x_lo, x_hi, "crown", intersect=False)
         lb64, ub64 = compute_bounds(raw, x_lo.double(), x_hi.double(), "crown", intersect=False)
-    assert float((lb32 - lb64).abs().max()) < 2e-5
-    assert float((ub32 - ub64).abs().max()) < 2e-5
+    # (both are sound; the budget makes float32 wider on average, but the two dtypes pick
+    # their relaxations from their own intermediate bounds, so no row order is guaranteed)
+    assert float((ub32 - lb32).mean()) >= float((ub64 - lb64).mean())
+    # (measured: up to 0.08 lower, 0.44 upper on the raw layout, whose inputs are in cm, deg)
+    assert float((lb32 - lb64).abs().max()) < 0.5 and float((ub32 - ub64).abs().max()) < 0.5

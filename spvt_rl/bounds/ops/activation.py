@@ -13,6 +13,14 @@ The CROWN relaxations are the standard ones (as in auto_LiRPA, so results can be
   whose tangent passes below (g, f(g)), g = u rounded up to the next multiple of 0.01
   (a precomputed table, as auto_LiRPA does); the upper bound is the mirror image.
   alpha-CROWN optimises the tangent points inside the ranges where the tangent stays sound.
+  Narrow boxes (u - l <= `NARROW_WIDTH`, where a chord's slope is mostly rounding noise) use
+  the tangent at the midpoint m on both sides with the Taylor remainder
+  max|f''| (u - l)^2 / 8 as an explicit offset: nearly exact, and valid for any width.
+
+Floating point (see `spvt_rl.bounds.rounding`): IBP images f(l), f(u) move outward by the
+error bound of torch's tanh/sigmoid; every relaxation line of an unstable neuron moves outward
+(its intercept) by a bound on the rounding of its slope, intercept and function values, so each
+line is a bound of the real function for every real x in the box. Stable ReLU lines are exact.
 """
 
 from __future__ import annotations
@@ -23,9 +31,15 @@ import torch
 from torch import Tensor
 
 from spvt_rl.bounds.ops.base import Interval, Op
+from spvt_rl.bounds.rounding import TRANSCENDENTAL_ULPS, round_down, round_up, unit
 
 _TABLE_STEP = 0.01
 _TABLE_LIMIT = 500.0
+#: Boxes at most this wide get the midpoint tangent with its Taylor remainder.
+NARROW_WIDTH = 1e-6
+#: Upper bounds on max |f''| over the reals: tanh 4 / (3 sqrt 3) = 0.76980, sigmoid
+#: sqrt(3) / 18 = 0.096225.
+_CURVATURE = {"tanh": 0.7699, "sigmoid": 0.09623}
 
 
 @dataclass
@@ -81,12 +95,23 @@ class ReLUOp(ActivationOp):
             return torch.relu(x)
         return torch.nn.functional.leaky_relu(x, self.negative_slope)
 
+    def ibp(self, bounds: Interval) -> Interval:
+        lo, hi = bounds
+        if self.negative_slope in (0.0, 1.0):
+            return self.fn(lo), self.fn(hi)  # exact
+        return round_down(self.fn(lo), 1.0), round_up(self.fn(hi), 1.0)
+
     def _upper(self, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
         s = self.negative_slope
         lo_r = lo.clamp(max=0)
+        # (the chord to a point right of u, when the box is within 1e-8 of 0, is still above
+        # the convex function on [l, u]: sound, and it avoids a 0/0)
         hi_r = torch.maximum(hi.clamp(min=0), lo_r + 1e-8)
         uw = (hi_r - s * lo_r) / (hi_r - lo_r)
         ub = -lo_r * uw + s * lo_r
+        # the rounding of uw and ub moves the line by at most a few u (|l| + |u|)
+        fi = torch.finfo(lo.dtype)
+        ub = ub + 8 * unit(lo.dtype) * (hi_r - lo_r) + fi.tiny
         return uw, ub
 
     def relax(self, lo: Tensor, hi: Tensor) -> Relaxation:
@@ -177,7 +202,13 @@ def _lookup(name: str, which: str, bound: Tensor) -> tuple[Tensor, Tensor]:
         index = (bound / _TABLE_STEP).to(torch.long).clamp(min=0) + 1
         in_range = index < table.size
         index = index.clamp(max=table.size - 1)
-        values = table.lookup(which, index).to(bound.dtype)
+        exact = table.lookup(which, index)
+        values = exact.to(bound.dtype)
+        if bound.dtype != exact.dtype:  # round towards the valid side (left for the lower
+            # tangent point, right for the upper one)
+            toward = torch.full_like(values, -torch.inf if which == "lower" else torch.inf)
+            off = values.double() > exact if which == "lower" else values.double() < exact
+            values = torch.where(off, torch.nextafter(values, toward), values)
     return values, in_range
 
 
@@ -214,10 +245,19 @@ class SShapedOp(ActivationOp):
     def dfn(self, x: Tensor) -> Tensor:
         return _FUNCTIONS[self.name][1](x)
 
+    def ibp(self, bounds: Interval) -> Interval:
+        lo, hi = bounds
+        a, b = self.natural_range
+        y_lo = round_down(self.fn(lo), TRANSCENDENTAL_ULPS).clamp(min=a)
+        y_hi = round_up(self.fn(hi), TRANSCENDENTAL_ULPS).clamp(max=b)
+        return y_lo, y_hi
+
     def _cases(self, lo: Tensor, hi: Tensor) -> dict[str, Tensor]:
         f, df = self.fn, self.dfn
         y_lo, y_hi = f(lo), f(hi)
-        k = (y_hi - y_lo) / (hi - lo).clamp(min=1e-8)
+        width = hi - lo
+        # (narrow boxes, 0 width included, take the Taylor lines: any finite slope here)
+        k = (y_hi - y_lo) / torch.where(width > 0, width, torch.ones_like(width))
         mid = (lo + hi) / 2
         neg, pos = hi <= 0, lo >= 0
         both = ~(neg | pos)
@@ -236,33 +276,56 @@ class SShapedOp(ActivationOp):
             # Beyond the table (|bound| > 500) use the constant bounds f(l) <= y <= f(u).
             flat_l = both & ~chord_l & ~mid_l & ~ok_l
             flat_u = both & ~chord_u & ~mid_u & ~ok_u
+            narrow = width <= NARROW_WIDTH
         return dict(
             y_lo=y_lo, y_hi=y_hi, k=k, mid=mid, d_l=d_l, d_u=d_u, both=both,
             chord_l=chord_l, chord_u=chord_u, mid_l=mid_l, mid_u=mid_u,
-            flat_l=flat_l, flat_u=flat_u,
+            flat_l=flat_l, flat_u=flat_u, narrow=narrow, width=width,
         )  # fmt: skip
 
-    def _lines(self, c: dict[str, Tensor], lo: Tensor, t_l: Tensor, t_u: Tensor) -> Relaxation:
+    def _lines(
+        self, c: dict[str, Tensor], lo: Tensor, hi: Tensor, t_l: Tensor, t_u: Tensor
+    ) -> Relaxation:
         f, df = self.fn, self.dfn
-        k, y_lo, y_hi = c["k"], c["y_lo"], c["y_hi"]
+        k, y_lo, y_hi, narrow = c["k"], c["y_lo"], c["y_hi"], c["narrow"]
         chord_b = y_lo - k * lo
+        # narrow boxes: the midpoint tangent on both sides, offset by the Taylor remainder
+        t_l = torch.where(narrow, c["mid"], t_l)
+        t_u = torch.where(narrow, c["mid"], t_u)
         s_l, s_u = df(t_l), df(t_u)
-        lw = torch.where(c["chord_l"], k, s_l)
-        lb = torch.where(c["chord_l"], chord_b, f(t_l) - s_l * t_l)
-        uw = torch.where(c["chord_u"], k, s_u)
-        ub = torch.where(c["chord_u"], chord_b, f(t_u) - s_u * t_u)
+        lw = torch.where(c["chord_l"] & ~narrow, k, s_l)
+        lb = torch.where(c["chord_l"] & ~narrow, chord_b, f(t_l) - s_l * t_l)
+        uw = torch.where(c["chord_u"] & ~narrow, k, s_u)
+        ub = torch.where(c["chord_u"] & ~narrow, chord_b, f(t_u) - s_u * t_u)
         zero = torch.zeros((), dtype=lo.dtype, device=lo.device)
-        lw = torch.where(c["flat_l"], zero, lw)
-        lb = torch.where(c["flat_l"], y_lo, lb)
-        uw = torch.where(c["flat_u"], zero, uw)
-        ub = torch.where(c["flat_u"], y_hi, ub)
-        return Relaxation(lw, lb, uw, ub)
+        flat_l, flat_u = c["flat_l"] & ~narrow, c["flat_u"] & ~narrow
+        lw = torch.where(flat_l, zero, lw)
+        lb = torch.where(flat_l, y_lo, lb)
+        uw = torch.where(flat_u, zero, uw)
+        ub = torch.where(flat_u, y_hi, ub)
+        taylor = torch.where(narrow, _CURVATURE[self.name] / 8 * c["width"].square(), zero)
+        # Rounding (u the unit roundoff): a stored line (w, b) meant as the tangent at t is
+        # f(t) + f'(t) (x - t) up to |f~(t) - f(t)| <= 16u (|f| <= 1), |w - f'(t)| |x - t|
+        # <= 34u |x - t| (tanh: 1 - tanh^2; sigmoid: s (1 - s)) and the intercept's rounding
+        # u (1 + 2 |w t|); a chord (t = l) is the true chord up to 56u + 2u |k l| (its end
+        # values, slope and intercept). |x - t| <= max(u - t, t - l) for x in the box.
+        u = unit(lo.dtype)
+        tiny = torch.finfo(lo.dtype).tiny
+
+        def slack(w: Tensor, t: Tensor, chord: Tensor) -> Tensor:
+            t = torch.where(chord, lo, t)
+            dist = torch.maximum(hi - t, t - lo)
+            return u * (64 + 34 * dist + 2 * w.abs() * (t.abs() + lo.abs())) + tiny
+
+        eps_l = slack(lw, t_l, c["chord_l"] & ~narrow)
+        eps_u = slack(uw, t_u, c["chord_u"] & ~narrow)
+        return Relaxation(lw, lb - (taylor + eps_l), uw, ub + (taylor + eps_u))
 
     def relax(self, lo: Tensor, hi: Tensor) -> Relaxation:
         c = self._cases(lo, hi)
         t_l = torch.where(c["mid_l"], c["mid"], c["d_l"])
         t_u = torch.where(c["mid_u"], c["mid"], c["d_u"])
-        return self._lines(c, lo, t_l, t_u)
+        return self._lines(c, lo, hi, t_l, t_u)
 
     # alpha: [2, B, R, *shape] = (tangent point of the lower line, of the upper line)
     def alpha_init(self, lo: Tensor, hi: Tensor, rows: int) -> Tensor:
@@ -291,7 +354,7 @@ class SShapedOp(ActivationOp):
 
     def relax_alpha(self, lo: Tensor, hi: Tensor, alpha: Tensor) -> Relaxation:
         c = {k: v.unsqueeze(1) for k, v in self._cases(lo, hi).items()}
-        return self._lines(c, lo.unsqueeze(1), alpha[0], alpha[1])
+        return self._lines(c, lo.unsqueeze(1), hi.unsqueeze(1), alpha[0], alpha[1])
 
 
 def tanh_op(inputs: tuple[int, ...], shape: tuple[int, ...], path: str) -> SShapedOp:

@@ -56,6 +56,13 @@ class AffineOp(Op):
         """Coefficients on each input for the rows `A . y`, plus the constant term `[Bx, R]`."""
         raise NotImplementedError
 
+    def budget(self, mags: list[Tensor]) -> Tensor | None:
+        """Rounding budget [B, *shape] per unit |coefficient| of this op's output, given
+        bounds `mags` on the magnitudes of its inputs (see `spvt_rl.bounds.rounding`): its
+        IBP image and each backward step through it err by at most this (times |A|).
+        None: the op is exact (it only moves values)."""
+        return None
+
 
 def flat_sum(x: Tensor, start: int = 2) -> Tensor:
     """Sum over all dimensions from `start` on (the per-sample feature dimensions of `A`)."""

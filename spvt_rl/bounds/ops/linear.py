@@ -13,11 +13,24 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from spvt_rl.bounds.ops.base import AffineOp, Interval, flat_sum
+from spvt_rl.bounds.rounding import gamma, unit
 
 
 def _centre_radius(bounds: Interval) -> Interval:
     lo, hi = bounds
     return (lo + hi) / 2, (hi - lo) / 2
+
+
+def _affine_budget(
+    Gw: Tensor, bias: Tensor | None, fan: int, n_out: int, err: Tensor | None
+) -> Tensor:
+    """gamma |W| m for sums of up to `fan` products, gamma |b| for the bias (which a backward
+    step sums over all `n_out` outputs), plus the representation error `err` of the op's own
+    constants (None: they are the network's exact values)."""
+    bud = gamma(fan, Gw.dtype) * Gw
+    if bias is not None:
+        bud = bud + gamma(n_out + fan, Gw.dtype) * bias
+    return bud if err is None else bud + err
 
 
 @dataclass
@@ -26,6 +39,10 @@ class DenseOp(AffineOp):
 
     weight: Tensor | None = None  # [out, in]
     bias: Tensor | None = None  # [out]
+    #: bounds on |real - stored| of the weights and bias (None: stored exactly), e.g. after
+    #: folding a BatchNorm scale into them
+    weight_err: Tensor | None = None
+    bias_err: Tensor | None = None
 
     def forward(self, x: Tensor) -> Tensor:
         return F.linear(x, self.weight, self.bias)
@@ -40,6 +57,17 @@ class DenseOp(AffineOp):
         A_in = A.matmul(self.weight)
         bias = None if self.bias is None else flat_sum(A.matmul(self.bias))
         return [A_in], bias
+
+    def budget(self, mags: list[Tensor]) -> Tensor:
+        m = mags[0]
+        Gw = F.linear(m, self.weight.abs())
+        err = None if self.weight_err is None else F.linear(m, self.weight_err)
+        if self.bias_err is not None:
+            err = self.bias_err.expand_as(Gw) if err is None else err + self.bias_err
+        bias = None if self.bias is None else self.bias.abs()
+        n_in, n_out = self.weight.shape[1], self.weight.shape[0]
+        # IBP sums n_in products per output, a backward step n_out per input
+        return _affine_budget(Gw, bias, n_in + n_out, n_out, err)
 
     def backward_rows(self, idx: Tensor, sign: Tensor) -> tuple[Tensor, Tensor | None]:
         """Rows `sign * e_idx` of the output: gather weight rows instead of a matmul.
@@ -62,6 +90,8 @@ class Conv2dOp(AffineOp):
     dilation: tuple[int, int] = (1, 1)
     groups: int = 1
     in_shape: tuple[int, ...] = ()
+    weight_err: Tensor | None = None  # as in DenseOp
+    bias_err: Tensor | None = None
 
     def forward(self, x: Tensor) -> Tensor:
         return F.conv2d(
@@ -104,6 +134,30 @@ class Conv2dOp(AffineOp):
         bias = None if self.bias is None else A.sum((-1, -2)).matmul(self.bias)
         return [A_in], bias
 
+    def _apply(self, m: Tensor, w: Tensor) -> Tensor:
+        return F.conv2d(m, w, None, self.stride, self.padding, self.dilation, self.groups)
+
+    def budget(self, mags: list[Tensor]) -> Tensor:
+        w = self.weight
+        # products per output (IBP) plus per input (the adjoint of a backward step)
+        fan = (w.shape[1] + w.shape[0] // self.groups) * w.shape[2] * w.shape[3]
+        return _conv_budget(self, mags[0], fan)
+
+
+def _conv_budget(op, m: Tensor, fan_in: int) -> Tensor:
+    Gw = op._apply(m, op.weight.abs())
+    bias = None if op.bias is None else op.bias.abs()[:, None, None]
+    n_out = op.shape[0] * op.shape[1] * op.shape[2]
+    return _affine_budget(Gw, bias, fan_in, n_out, _conv_error(op, m))
+
+
+def _conv_error(op, m: Tensor) -> Tensor | None:
+    err = None if op.weight_err is None else op._apply(m, op.weight_err)
+    if op.bias_err is not None:
+        b = op.bias_err[:, None, None]
+        err = b.expand(m.shape[0], *op.shape) if err is None else err + b
+    return err
+
 
 @dataclass
 class ConvTranspose2dOp(AffineOp):
@@ -117,6 +171,8 @@ class ConvTranspose2dOp(AffineOp):
     dilation: tuple[int, int] = (1, 1)
     groups: int = 1
     in_shape: tuple[int, ...] = ()
+    weight_err: Tensor | None = None  # as in DenseOp
+    bias_err: Tensor | None = None
 
     def forward(self, x: Tensor) -> Tensor:
         return F.conv_transpose2d(
@@ -159,6 +215,17 @@ class ConvTranspose2dOp(AffineOp):
         bias = None if self.bias is None else A.sum((-1, -2)).matmul(self.bias)
         return [A_in], bias
 
+    def _apply(self, m: Tensor, w: Tensor) -> Tensor:
+        return F.conv_transpose2d(
+            m, w, None, self.stride, self.padding, self.output_padding, self.groups,
+            self.dilation,
+        )  # fmt: skip
+
+    def budget(self, mags: list[Tensor]) -> Tensor:
+        w = self.weight
+        fan = (w.shape[0] // self.groups + w.shape[1]) * w.shape[2] * w.shape[3]
+        return _conv_budget(self, mags[0], fan)
+
 
 @dataclass
 class ScaleOp(AffineOp):
@@ -170,6 +237,10 @@ class ScaleOp(AffineOp):
 
     scale: Tensor | None = None
     shift: Tensor | None = None
+    #: bounds on |real - stored| of scale and shift (None: exact), e.g. the rounding of the
+    #: reciprocal of a divisor or of an eval BatchNorm's rsqrt
+    scale_err: Tensor | None = None
+    shift_err: Tensor | None = None
 
     def forward(self, x: Tensor) -> Tensor:
         y = x if self.scale is None else x * self.scale
@@ -188,9 +259,65 @@ class ScaleOp(AffineOp):
             return [A_in], None
         return [A_in], flat_sum(A * self.shift)
 
+    def budget(self, mags: list[Tensor]) -> Tensor:
+        # elementwise products (a few roundings); a backward step sums the shift over all
+        # features
+        m = mags[0]
+        G = m if self.scale is None else m * self.scale.abs()
+        bud = gamma(4, G.dtype) * G
+        if self.shift is not None:
+            bud = bud + gamma(self.shape_numel(), G.dtype) * self.shift.abs()
+        if self.scale_err is not None:
+            bud = bud + m * self.scale_err
+        if self.shift_err is not None:
+            bud = bud + self.shift_err
+        return bud
+
+    def shape_numel(self) -> int:
+        n = 1
+        for d in self.shape:
+            n *= d
+        return n
+
+
+def _fold_errors(w_abs: Tensor, w_err: Tensor | None, s: Tensor, s_err: Tensor | None) -> Tensor:
+    """Bound on |real - stored| of weights w * s (per output channel, broadcast like `w`):
+    the product's rounding plus the errors the factors carried."""
+    u = unit(w_abs.dtype)
+    err = w_abs * (s.abs() * u if s_err is None else s.abs() * u + s_err * (1 + u))
+    if w_err is not None:
+        err = err + w_err * (s.abs() if s_err is None else s.abs() + s_err)
+    return 1.01 * err
+
+
+def _fold_bias_errors(
+    b: Tensor | None,
+    b_err: Tensor | None,
+    s: Tensor,
+    s_err: Tensor | None,
+    t: Tensor | None,
+    t_err: Tensor | None,
+) -> Tensor | None:
+    """Bound on |real - stored| of the folded bias b * s + t (per output channel)."""
+    u = unit(s.dtype)
+    err = None
+    if b is not None:
+        err = 2 * u * b.abs() * s.abs()
+        if s_err is not None:
+            err = err + b.abs() * s_err
+        if b_err is not None:
+            err = err + b_err * (s.abs() if s_err is None else s.abs() + s_err)
+    if t is not None:
+        e_t = 2 * u * t.abs() if t_err is None else 2 * u * t.abs() + t_err
+        err = e_t if err is None else err + e_t
+    return None if err is None else 1.01 * err
+
 
 def fold_scale_into(op: AffineOp, scale: ScaleOp) -> AffineOp | None:
-    """`scale(op(x))` as one op when `op` is dense/conv and the scale is per output channel."""
+    """`scale(op(x))` as one op when `op` is dense/conv and the scale is per output channel.
+
+    The folded constants are rounded products: their error bounds travel in the op's
+    `weight_err` / `bias_err` (see `spvt_rl.bounds.rounding`)."""
     s = scale.scale
     t = scale.shift
     if isinstance(op, DenseOp):
@@ -201,11 +328,22 @@ def fold_scale_into(op: AffineOp, scale: ScaleOp) -> AffineOp | None:
         s_vec = s_vec.expand(out) if s_vec.dim() <= 1 else None
         if s_vec is None or (t is not None and t.dim() > 1):
             return None
+        s_err = None if scale.scale_err is None else scale.scale_err.expand(out)
+        t_err = None if scale.shift_err is None else scale.shift_err.expand(out)
         weight = op.weight * s_vec[:, None]
+        w_err = None if op.weight_err is None else op.weight_err
+        weight_err = _fold_errors(
+            op.weight.abs(), w_err, s_vec[:, None], None if s_err is None else s_err[:, None]
+        )
         bias = op.bias * s_vec if op.bias is not None else None
+        t_vec = None if t is None else t.expand(out)
+        bias_err = _fold_bias_errors(op.bias, op.bias_err, s_vec, s_err, t_vec, t_err)
         if t is not None:
-            bias = t.expand(out) if bias is None else bias + t
-        return DenseOp(op.inputs, op.shape, op.path, weight=weight, bias=bias)
+            bias = t_vec if bias is None else bias + t
+        return DenseOp(
+            op.inputs, op.shape, op.path, weight=weight, bias=bias,
+            weight_err=weight_err, bias_err=bias_err,
+        )  # fmt: skip
     if isinstance(op, (Conv2dOp, ConvTranspose2dOp)):
         channels = op.shape[0]
 
@@ -221,20 +359,33 @@ def fold_scale_into(op: AffineOp, scale: ScaleOp) -> AffineOp | None:
         s_c, t_c = per_channel(s), per_channel(t)
         if s_c is False or t_c is False:
             return None
+        s_e, t_e = per_channel(scale.scale_err), per_channel(scale.shift_err)
         kwargs = {k: getattr(op, k) for k in op.__dataclass_fields__}
-        weight = op.weight
-        if s_c is not None:
+
+        def times_channel(w: Tensor, c: Tensor) -> Tensor:
             if isinstance(op, Conv2dOp):
-                weight = weight * s_c[:, None, None, None]
-            else:  # [in, out/groups, kh, kw]: output channel o = g * (out/groups) + j
-                groups, per = op.groups, weight.shape[1]
-                w = weight.reshape(groups, -1, per, *weight.shape[2:])
-                weight = (w * s_c.reshape(groups, 1, per, 1, 1)).reshape(weight.shape)
-        bias = op.bias
+                return w * c[:, None, None, None]
+            # [in, out/groups, kh, kw]: output channel o = g * (out/groups) + j
+            groups, per = op.groups, w.shape[1]
+            w5 = w.reshape(groups, -1, per, *w.shape[2:])
+            return (w5 * c.reshape(groups, 1, per, 1, 1)).reshape(w.shape)
+
+        weight, weight_err = op.weight, op.weight_err
+        if s_c is not None:
+            u = unit(weight.dtype)
+            err = times_channel(weight.abs(), s_c.abs() * u + (0 if s_e is None else s_e))
+            if weight_err is not None:
+                err = err + times_channel(weight_err, s_c.abs() + (0 if s_e is None else s_e))
+            weight = times_channel(weight, s_c)
+            weight_err = 1.01 * err
+        bias, bias_err = op.bias, op.bias_err
+        one = torch.ones(channels, dtype=weight.dtype, device=weight.device)
+        if bias is not None or t_c is not None:
+            bias_err = _fold_bias_errors(bias, bias_err, one if s_c is None else s_c, s_e, t_c, t_e)
         if bias is not None and s_c is not None:
             bias = bias * s_c
         if t_c is not None:
             bias = t_c if bias is None else bias + t_c
-        kwargs.update(weight=weight, bias=bias)
+        kwargs.update(weight=weight, bias=bias, weight_err=weight_err, bias_err=bias_err)
         return type(op)(**kwargs)
     return None

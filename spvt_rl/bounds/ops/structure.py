@@ -8,6 +8,7 @@ import torch
 from torch import Tensor
 
 from spvt_rl.bounds.ops.base import AffineOp, Interval
+from spvt_rl.bounds.rounding import gamma
 
 
 @dataclass
@@ -67,3 +68,8 @@ class SumOp(AffineOp):
 
     def backward(self, A: Tensor) -> tuple[list[Tensor | None], Tensor | None]:
         return [A if s == 1 else A * s for s in self.signs], None
+
+    def budget(self, mags: list[Tensor]) -> Tensor:
+        # signs are +-1 (exact); the sum of k terms rounds, in IBP and in the accumulation
+        total = sum(abs(s) * m for s, m in zip(self.signs, mags))
+        return gamma(2 * len(self.signs), total.dtype) * total
