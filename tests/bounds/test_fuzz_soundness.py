@@ -35,10 +35,10 @@ def _one_thread():
 
 
 def test_seeded_fuzz_run_finds_no_violation(tmp_path):
-    report = fz.fuzz(seed=0, networks=14, loops=4, samples=300, out=tmp_path)
+    report = fz.fuzz(seed=0, networks=20, loops=6, samples=300, out=tmp_path)
     text = fz.summary(report, 0.0)
-    assert report.networks == 14 and report.loops == 4, text
-    assert report.bound_runs == 14 * 8 and report.network_samples >= 14 * 290, text
+    assert report.networks == 20 and report.loops == 6, text
+    assert report.bound_runs == 20 * 8 and report.network_samples >= 20 * 290, text
     assert report.loop_trajectories > 0, text
     assert not report.errors, text
     assert not report.violations, text
