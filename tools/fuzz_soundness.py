@@ -87,6 +87,8 @@ if importlib.util.find_spec("spvt_rl") is None:  # PYTHONPATH may point at anoth
     sys.path.insert(0, str(REPO_ROOT))
 
 from spvt_rl.bounds import BoundsError, InputRows, compute_bounds  # noqa: E402
+from spvt_rl.tasks.base import Task  # noqa: E402
+from spvt_rl.verify.reach import ReachResult  # noqa: E402
 
 METHODS = ("ibp", "crown", "crown-ibp", "alpha-crown")
 MP_PREC = 256
@@ -425,7 +427,9 @@ def _deconv_out(h: int, k: int, s: int, p: int, op: int, d: int) -> int:
     return (h - 1) * s - 2 * p + d * (k - 1) + op + 1
 
 
-def _act_spec(rng: random.Random, fns: Sequence[str] = ("relu", "leaky", "tanh", "sigmoid")):
+def _act_spec(
+    rng: random.Random, fns: Sequence[str] = ("relu", "leaky", "tanh", "sigmoid")
+) -> dict:
     fn = rng.choice(fns)
     slope = rng.choice([0.0, 0.01, 0.2, 0.5, 1.0])
     return {"kind": "act", "fn": fn, "functional": rng.random() < 0.4, "slope": slope}
@@ -703,7 +707,9 @@ def draw_run(rng: random.Random, method: str | None, dtype: torch.dtype) -> dict
     return {"method": method, "options": opts, "input_rows": rng.random() < 0.25}
 
 
-def make_rows(rng: random.Random, seed: int, n_out: int, shapes, dtype) -> InputRows:
+def make_rows(
+    rng: random.Random, seed: int, n_out: int, shapes: list[tuple[int, ...]], dtype: torch.dtype
+) -> InputRows:
     """Random InputRows: 1-3 output indices plus random linear terms of some inputs."""
     gen = torch.Generator().manual_seed(seed)
     R = rng.randint(1, 3)
@@ -715,7 +721,9 @@ def make_rows(rng: random.Random, seed: int, n_out: int, shapes, dtype) -> Input
     return InputRows(index, weights)
 
 
-def rows_reference(rows: InputRows, ref: np.ndarray, xs: Sequence[np.ndarray], B: Backend):
+def rows_reference(
+    rows: InputRows, ref: np.ndarray, xs: Sequence[np.ndarray], B: Backend
+) -> np.ndarray:
     """Reference values of the rows f(x)[index] + sum_k <W_k, x_k> ([N, R])."""
     out = ref[:, to_numpy(rows.index).astype(int)]
     for W, x in zip(rows.weights, xs):
@@ -775,7 +783,7 @@ def net_tags(spec: dict) -> list[str]:
     """Op kinds in a spec (for grouping findings): 'tanh', 'conv', 'lit', ..."""
     tags: set[str] = set()
 
-    def walk(layers):
+    def walk(layers: list[dict]) -> None:
         for s in layers:
             kind = s["kind"]
             tags.add(s["fn"] if kind == "act" else kind)
@@ -852,7 +860,7 @@ class NetworkCase:
     def n_samples(self) -> int:
         return self.ref.shape[0] * self.m
 
-    def mp_value(self, b: int, s: int, j: int, rows: InputRows | None, report: Report):
+    def mp_value(self, b: int, s: int, j: int, rows: InputRows | None, report: Report) -> Any:
         """256-bit reference of output (or row) j at sample s of box b; None when the
         per-network budget of 256-bit evaluations is spent."""
         if (b, s) not in self.mp_cache:
@@ -936,7 +944,10 @@ class NetworkCase:
             "method": run["method"], "options": run["options"], "input_rows": rows,
         }  # fmt: skip
 
-    def record(self, report, out, kind, where, a, r, by, run, rows, b, s, j, side) -> None:
+    def record(
+        self, report: Report, out: Path | None, kind: str, where: str, a: float, r: float,
+        by: str, run: dict, rows: InputRows | None, b: int, s: int, j: int, side: str,
+    ) -> None:  # fmt: skip
         """Keep a confirmed violation and write its reproduction."""
         tags = [*net_tags(self.spec), self.labels[b], str(self.dtype).replace("torch.", "")]
         name = f"net{self.index:05d}_run{report.bound_runs:06d}_{kind}_{side}"
@@ -975,7 +986,7 @@ def task_names() -> list[str]:
     return [*names, "carla_ref"] if carla_reference_dir() is not None else names
 
 
-def make_task(name: str):
+def make_task(name: str) -> Task:
     """The task with its default parameters (carla_ref from the authors' files)."""
     from spvt_rl.tasks import make_task as project_make_task
 
@@ -987,7 +998,7 @@ def make_task(name: str):
     return project_make_task(cfg)
 
 
-def ld_condition(task, s: np.ndarray, B: Backend = LD) -> np.ndarray:
+def ld_condition(task: Task, s: np.ndarray, B: Backend = LD) -> np.ndarray:
     """The generator condition of extended-precision states (a port of `task.condition`)."""
     name = task.name
     if name == "drone":
@@ -1002,7 +1013,7 @@ def ld_condition(task, s: np.ndarray, B: Backend = LD) -> np.ndarray:
     return np.concatenate([s, s[:, :pad] * 0], axis=1) if pad else s
 
 
-def ld_step(task, s: np.ndarray, a: np.ndarray, B: Backend = LD) -> np.ndarray:
+def ld_step(task: Task, s: np.ndarray, a: np.ndarray, B: Backend = LD) -> np.ndarray:
     """The next state in extended precision (ports of the bicycle and quadrotor steps, with
     the constants the Python code computes)."""
     dyn = task.dynamics
@@ -1030,7 +1041,9 @@ def ld_step(task, s: np.ndarray, a: np.ndarray, B: Backend = LD) -> np.ndarray:
     return s + dyn.dt * deriv
 
 
-def ld_rollout(task, gen: SpecNet, ctrl: SpecNet, s0: np.ndarray, zs: Sequence[np.ndarray]):
+def ld_rollout(
+    task: Task, gen: SpecNet, ctrl: SpecNet, s0: np.ndarray, zs: Sequence[np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
     """Extended-precision closed loop: states [K+1, N, n] and outputs [K, N, a]."""
     states, actions, s = [s0], [], s0
     with np.errstate(all="ignore"):
@@ -1043,7 +1056,7 @@ def ld_rollout(task, gen: SpecNet, ctrl: SpecNet, s0: np.ndarray, zs: Sequence[n
     return np.stack(states), np.stack(actions)
 
 
-def state_scale(task) -> Tensor:
+def state_scale(task: Task) -> Tensor:
     """A typical half width per state variable (initial box radii are fractions of it)."""
     if task.name == "drone":
         return task.initial_half_width.double()
@@ -1052,7 +1065,7 @@ def state_scale(task) -> Tensor:
     return scale
 
 
-def draw_loop(rng: random.Random, seed: int, task, dtype: torch.dtype) -> dict:
+def draw_loop(rng: random.Random, seed: int, task: Task, dtype: torch.dtype) -> dict:
     """Random generator/controller specs, initial boxes and reach settings for `task`."""
     image = list(task.image_shape)
     gen_spec = draw_spec(rng, [[task.latent_dim], [task.condition_dim]], math.prod(image),
@@ -1097,7 +1110,9 @@ def draw_loop(rng: random.Random, seed: int, task, dtype: torch.dtype) -> dict:
     }  # fmt: skip
 
 
-def loop_samples(task, lo: Tensor, hi: Tensor, K: int, m: int, gen: torch.Generator):
+def loop_samples(
+    task: Task, lo: Tensor, hi: Tensor, K: int, m: int, gen: torch.Generator
+) -> tuple[Tensor, list[Tensor]]:
     """m initial states per box (corners, uniform) and latent sequences (half corners)."""
     B, n = lo.shape
     u = torch.rand(B, m, n, generator=gen, dtype=torch.float64)
@@ -1167,7 +1182,7 @@ def fuzz_loop(
         report.violations.append(Violation(kind, where, a, r, "longdouble", tags, path))
 
 
-def containment(res, states: np.ndarray, actions: np.ndarray, B: int, m: int) -> list:
+def containment(res: ReachResult, states: np.ndarray, actions: np.ndarray, B: int, m: int) -> list:
     """The worst state and action outside its step's box (strict), if any."""
     found = []
     for kind, values, lo, hi, mask in (
@@ -1192,7 +1207,7 @@ def containment(res, states: np.ndarray, actions: np.ndarray, B: int, m: int) ->
     return found
 
 
-def first_unsafe(task, states: np.ndarray) -> Tensor:
+def first_unsafe(task: Task, states: np.ndarray) -> Tensor:
     """First unsafe step of each trajectory (states [K+1, N, n]), -1 when safe throughout."""
     safe = torch.stack([task.is_safe(torch.from_numpy(s.astype(np.float64))) for s in states])
     unsafe = ~safe
@@ -1200,7 +1215,7 @@ def first_unsafe(task, states: np.ndarray) -> Tensor:
     return first.long()
 
 
-def sampled_safety(task, res, states: np.ndarray, B: int, m: int) -> list:
+def sampled_safety(task: Task, res: ReachResult, states: np.ndarray, B: int, m: int) -> list:
     """Sampled trajectories unsafe within the horizon their box was verified for."""
     first = first_unsafe(task, states).view(B, m)
     verified = res.verified_steps.view(B, 1)
@@ -1212,7 +1227,9 @@ def sampled_safety(task, res, states: np.ndarray, B: int, m: int) -> list:
                                             "verified": int(res.verified_steps[b])})]  # fmt: skip
 
 
-def falsified(task, res, gen64, ctrl64, loop, seed) -> list:
+def falsified(
+    task: Task, res: ReachResult, gen64: SpecNet, ctrl64: SpecNet, loop: dict, seed: int
+) -> list:
     """The project's falsifier (PGD on latent sequences) from each box centre; each witness
     is replayed in extended precision before it counts against a verified box."""
     from spvt_rl.verify.falsify import falsify
@@ -1267,7 +1284,7 @@ def fuzz(
     return report
 
 
-def _bar(total: int, desc: str, progress: bool):
+def _bar(total: int, desc: str, progress: bool) -> Any:
     if not progress or total == 0:
         return None
     from tqdm import tqdm
@@ -1275,7 +1292,7 @@ def _bar(total: int, desc: str, progress: bool):
     return tqdm(total=total, desc=desc, file=sys.stderr, dynamic_ncols=True)
 
 
-def _tick(bar, report: Report) -> None:
+def _tick(bar: Any, report: Report) -> None:
     if bar is not None:
         bar.update(1)
         bar.set_postfix(samples=report.samples, violations=len(report.violations))
