@@ -111,16 +111,26 @@ def _override_text(value: Any) -> str:
     return f"'{escaped}'"
 
 
-def hydra_command(run: Callable[[DictConfig, Path], Any]) -> Callable[[], Any]:
-    """Turn `run(cfg, out_dir)` into a Hydra entry point writing into Hydra's run directory."""
+def hydra_command(
+    run: Callable[[DictConfig, Path], Any], job_name: str | None = None
+) -> Callable[[], Any]:
+    """Turn `run(cfg, out_dir)` into a Hydra entry point writing into Hydra's run directory.
 
-    @hydra.main(config_path=str(config_dir()), config_name="config", version_base="1.3")
+    Hydra names the job (`outputs/<job>/`, `multirun/<job>/`) after the module that defines
+    `run`; `job_name` names it instead (verify's `run` lives in `spvt_rl.verify.command`).
+    """
+
     @functools.wraps(run)
     def _main(cfg: DictConfig) -> Any:
         out_dir = Path(HydraConfig.get().runtime.output_dir)
         return run(cfg, out_dir)
 
-    return _main
+    if job_name is not None:  # Hydra reads the module of the innermost wrapped function
+        del _main.__wrapped__
+        _main.__module__ = f"spvt_rl.{job_name}"
+    return hydra.main(config_path=str(config_dir()), config_name="config", version_base="1.3")(
+        _main
+    )
 
 
 def to_container(cfg: Any) -> Any:

@@ -7,7 +7,7 @@
    held-out part of the pool that training never sees. Training draws from the rest.
 3. Train (`trainer=supervised`: imitation + safety on adaptive batches; `trainer=ppo`: PPO +
    safety) with per-epoch checkpoints under the stage cache (`train.resume=true` continues them).
-4. Write `controller.pt`, `training.json`, then `spvt_rl.verify.run_spv` on {anchor, spvt} with the
+4. Write `controller.pt`, `training.json`, then `spvt_rl.verify.command.run_spv` on {anchor, spvt} with the
    configured verifier (`bounds` group, `verify.*`): spv_steps.csv, spv_curve.csv,
    spv_curve.png, summary.md; and `results.json` (lower bounds, imitation error, reward).
 

@@ -7,6 +7,7 @@ real two-job sweep of the cheapest entry point in a temporary working directory.
 
 from __future__ import annotations
 
+import importlib
 import os
 import re
 import subprocess
@@ -15,20 +16,36 @@ import sys
 import pytest
 import yaml
 from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 
 from spvt_rl.config import config_dir
 from tests.conftest import REPO_ROOT
 
-# every `python -m spvt_rl.<verb>` (Hydra names the job after the module: verify/__main__ too)
-ENTRY_POINTS = (
-    "collect", "fit_generator", "invert", "pretrain", "train", "verify", "evaluate", "pipeline",
-)  # fmt: skip
+# every `python -m spvt_rl.<verb>` and the module whose `main` it runs
+ENTRY_POINTS = {
+    "collect": "spvt_rl.collect",
+    "fit_generator": "spvt_rl.fit_generator",
+    "invert": "spvt_rl.invert",
+    "pretrain": "spvt_rl.pretrain",
+    "train": "spvt_rl.train",
+    "verify": "spvt_rl.verify.__main__",
+    "evaluate": "spvt_rl.evaluate",
+    "pipeline": "spvt_rl.pipeline",
+}
 STAMP = r"\d{4}-\d{2}-\d{2}_\d{2}-\d{2}-\d{2}"
 
 
 @pytest.mark.parametrize("verb", ENTRY_POINTS)
-def test_sweep_dir_resolves_before_any_job(verb):
+def test_sweep_dir_resolves_before_any_job(verb, monkeypatch, capsys):
+    # the job name Hydra gives the entry point (its folder under outputs/ and multirun/)
+    monkeypatch.setattr(sys, "argv", [verb, "--cfg", "hydra", "--package", "hydra.job"])
+    try:
+        importlib.import_module(ENTRY_POINTS[verb]).main()
+    finally:  # leave Hydra as a fresh process has it
+        GlobalHydra.instance().clear()
+        HydraConfig.instance().cfg = None
+    assert yaml.safe_load(capsys.readouterr().out)["name"] == verb
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3", job_name=verb):
         cfg = compose(
             config_name="config",

@@ -1,0 +1,93 @@
+"""The layers never import an entry point (DESIGN.md: data flows one way; entry points are thin).
+
+Reads every module under `spvt_rl/` with `ast` (nothing is imported): top-level and
+function-local `import` / `from ... import`, and string literals naming an entry-point module
+(`importlib.import_module("spvt_rl.train")` or a module name handed to a helper that imports it).
+"""
+
+from __future__ import annotations
+
+import ast
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "spvt_rl"
+
+#: the `python -m spvt_rl.<verb>` modules (verify's is its package's __main__ and command)
+ENTRY_POINTS = frozenset(
+    f"spvt_rl.{name}"
+    for name in (
+        "train", "pretrain", "fit_generator", "invert", "evaluate", "pipeline", "collect",
+        "verify.command", "verify.__main__",
+    )
+)  # fmt: skip
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def resolve(module: str, node: ast.ImportFrom) -> str:
+    """Absolute module of a `from ... import` (relative imports resolved against `module`)."""
+    if not node.level:
+        return node.module or ""
+    package = module.split(".")
+    is_package = (PACKAGE.parent / Path(*package) / "__init__.py").is_file()
+    base = package if is_package else package[:-1]
+    base = base[: len(base) - (node.level - 1)]
+    return ".".join([*base, *([node.module] if node.module else [])])
+
+
+def imported_modules(source: str, module: str) -> Iterator[tuple[str, int]]:
+    """(module named, line) for every import statement or module-name string in `source`."""
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield alias.name, node.lineno
+        elif isinstance(node, ast.ImportFrom):
+            origin = resolve(module, node)
+            yield origin, node.lineno
+            for alias in node.names:  # `from spvt_rl import train` imports a module too
+                yield f"{origin}.{alias.name}", node.lineno
+        elif isinstance(node, ast.Constant) and str(node.value).startswith("spvt_rl."):
+            yield node.value, node.lineno  # importlib.import_module("spvt_rl.x"), or a helper's
+
+
+def modules() -> list[Path]:
+    return sorted(PACKAGE.rglob("*.py"))
+
+
+def test_the_walk_sees_every_kind_of_import():
+    """The checker itself: function-local, relative, `from` of a module, importlib strings."""
+    names = {module_name(p) for p in modules()}
+    assert names >= ENTRY_POINTS, sorted(ENTRY_POINTS - names)
+    source = (
+        "import importlib\n"
+        "def f():\n    from spvt_rl import pretrain\n"
+        "def g():\n    from ..train import run\n"
+        "def h():\n    return importlib.import_module('spvt_rl.evaluate')\n"
+        "def i():\n    from . import command\n"
+    )
+    found = {name for name, _ in imported_modules(source, "spvt_rl.verify.stats")}
+    assert found >= {"spvt_rl.pretrain", "spvt_rl.train", "spvt_rl.evaluate"}
+    assert "spvt_rl.verify.command" in found
+    pipeline = PACKAGE / "pipeline.py"
+    assert "spvt_rl.train" in {
+        n for n, _ in imported_modules(pipeline.read_text(), "spvt_rl.pipeline")
+    }
+
+
+@pytest.mark.parametrize("path", modules(), ids=module_name)
+def test_layers_do_not_import_entry_points(path):
+    module = module_name(path)
+    if module in ENTRY_POINTS:
+        pytest.skip("an entry point may run other stages")
+    bad = [
+        f"line {line}: {name}"
+        for name, line in imported_modules(path.read_text(), module)
+        if name in ENTRY_POINTS
+    ]
+    assert not bad, f"{module} (a layer) imports entry points: {bad}"
