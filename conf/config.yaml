@@ -167,6 +167,8 @@ pretrain:
   weight_decay: 0.0
   val_fraction: 0.1
   finetune_from: ${oc.select:task.generator_finetune_from,null}   # minicity: start from lane's anchor
+  project_latent: false    # generator=additive only: imitation with the first layer kept orthogonal
+                           # to the generator's latent directions (a latent-invariant controller)
   rollout_episodes: 20     # closed-loop summary on the true camera
   rollout_steps: 200
   threads: null            # torch CPU threads while this stage trains (null: torch's default)

@@ -30,6 +30,7 @@ from torch import Tensor, nn
 from spvt_rl.config import hydra_command, sibling_config, to_container
 from spvt_rl.loggers import close_logger, make_logger
 from spvt_rl.models.checkpoint import build_module, load_module, save_checkpoint
+from spvt_rl.models.nuisance import LatentProjection
 from spvt_rl.runtime import make_generator, resolve_device, seed_everything
 from spvt_rl.stages import Stage, make_stage
 from spvt_rl.tasks import make_task
@@ -114,6 +115,10 @@ def anchor_stage(cfg: DictConfig) -> Stage:
         parts += [{k: pre[k] for k in _IMITATION_KEYS}, ds.dataset_key(imitation_data_config(cfg))]
         source = _source_config(cfg)
         parts.append(anchor_stage(source).key if source is not None else None)
+        if pre.get("project_latent"):
+            from spvt_rl.fit_generator import generator_stage
+
+            parts.append({"project_latent": generator_stage(cfg).key})
     else:
         parts.append(pre["ppo"])
         if pre["ppo"]["obs"] == "generator":
@@ -206,7 +211,9 @@ def _train_imitation(cfg, task, controller, rng, logger, resume, device):
     perm = torch.randperm(n, generator=make_generator(int(cfg.seed) + 3))
     n_val = round(settings.val_fraction * n)
     val, tr = perm[:n_val], perm[n_val:]
-    trainer = ImitationTrainer(controller, settings, rng, logger=logger)
+    projection = _latent_projection(cfg, controller)
+    after_step = projection.project_ if projection is not None else None
+    trainer = ImitationTrainer(controller, settings, rng, logger=logger, after_step=after_step)
     images = images.float().to(device)
     targets = targets.float().to(device)
     history = trainer.fit(
@@ -219,6 +226,7 @@ def _train_imitation(cfg, task, controller, rng, logger, resume, device):
     )
     extra = {
         "finetuned_from": cfg.pretrain.get("finetune_from"),
+        "latent_leakage": projection.leakage(controller) if projection is not None else None,
         "n_pairs": n,
         "n_val": int(n_val),
         "dataset_key": ds.dataset_key(data_cfg),
@@ -227,6 +235,18 @@ def _train_imitation(cfg, task, controller, rng, logger, resume, device):
         "train_mse": history[-1].get("train_mse") if history else None,
     }
     return history, extra
+
+
+def _latent_projection(cfg: DictConfig, controller: nn.Module) -> LatentProjection | None:
+    """`pretrain.project_latent`: the cached generator's projection, applied to `controller`."""
+    if not cfg.pretrain.get("project_latent"):
+        return None
+    from spvt_rl.fit_generator import ensure_generator
+
+    projection = LatentProjection(ensure_generator(cfg))
+    projection.project_(controller)
+    print("[spvt-rl] anchor: first layer kept orthogonal to the generator's latent directions")
+    return projection
 
 
 def _train_ppo(cfg, task, controller, rng, logger, resume, device):

@@ -93,3 +93,25 @@ def test_hover_initialisation_starts_ppo_at_the_hover_output():
     pre.init_to_constant_output(ctrl, target)
     out = ctrl(torch.rand(16, *task.image_shape) * 2 - 1)
     assert torch.allclose(out, target.expand_as(out), atol=0.02)
+
+
+def test_latent_invariant_anchor_with_the_additive_generator(home, tmp_path):
+    """pretrain.project_latent: imitation keeps the first layer orthogonal to g's latent map."""
+    from spvt_rl.fit_generator import ensure_generator
+    from spvt_rl.models.nuisance import LatentProjection
+
+    args = ["task=lane", "preset=smoke", f"home={home}", "generator=additive"]
+    cfg = compose([*args, "pretrain.project_latent=true"])
+    plain = pre.anchor_stage(compose(args)).key
+    assert pre.anchor_stage(cfg).key != plain  # the generator is part of the anchor's key
+    path = pre.run(cfg, tmp_path)
+    info = json.loads((path / "info.json").read_text())
+    assert info["latent_leakage"] < 1e-5
+    anchor = pre.ensure_anchor(cfg)
+    generator = ensure_generator(cfg)
+    assert LatentProjection(generator).leakage(anchor) < 1e-5
+    s = pre.make_task(cfg.task).condition(torch.zeros(3, 6))
+    s[:, 2] = 1.0
+    with torch.no_grad():
+        a = torch.stack([anchor(generator(torch.rand(3, 10) * 2 - 1, s)) for _ in range(16)])
+    assert float(a.max(0).values.sub(a.min(0).values).max()) < 1e-4
