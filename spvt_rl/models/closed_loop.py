@@ -9,9 +9,9 @@ pure chain  x = cat(z, condition * scale) -> [Linear ReLU]* -> Linear -> Tanh:
 * the latent is carried through the scene's ReLU layers as u = z + C next to constant
   neurons v = C (one per latent) and e = 1, with C = 2 b rounded up to a power of two, so
   u >= C - b > 0 for z in [-b, b]^m: ReLU is the identity on u, v and e;
-* the pixel layer computes r = S h + b_S + W u - W v + C_p e = p + C_p (p the generator's
-  image) next to P constant neurons t = C_p, and takes a ReLU: the identity on r wherever
-  p >= -C_p (C_p = `pixel_offset`, a power of two), and on t always;
+* the pixel layer computes r_i = S_i h + b_S,i + W_i u - W_i v + C_i e = p_i + C_i (p the
+  generator's image) next to P constant neurons t_i = C_i, and takes a ReLU: the identity on
+  r_i wherever p_i >= -C_i (the offsets C_i = `pixel_offset`, powers of two), and on t always;
 * the controller's first layer takes [W1, -W1] on [r, t]: W1 r - W1 t + b1 = W1 p + b1.
 
 Exactness: every fused weight and bias is a copy of an original one, its negation, a zero,
@@ -20,10 +20,12 @@ an identity entry or a power of two, and every compensation is a separate term (
 arithmetic the fused chain equals controller(generator(z, condition)) exactly wherever both
 ReLU preconditions hold: z >= -C and p >= -C_p over the box. The first holds on the task's
 latent box by the choice of C; the second must be checked per box (`FusedPerceptionController
-.holds`, e.g. on an IBP lower bound of the generator's image; `spvt_rl.verify.reach` does it
-and bounds the failing rows with the plain composition). CROWN treats the stable carried
+.holds` on a sound lower bound of the generator's image, e.g. IBP's; `spvt_rl.verify.fusion`
+does it, and bounds failing rows with the plain composition). CROWN treats the stable carried
 neurons exactly, so the fused bound is the generic-pass bound up to rounding, from the fast
-pass. The weights are assembled in `forward` from the live parameters with differentiable
+pass. The offsets C_i are a buffer that `fit_pixel_offsets` sets per batch from that lower
+bound (about twice the most negative pixel, at least 1/4): large offsets would only cost
+rounding budget (in float32, C_i |W1| terms of a 64 offset widen bounds by ~0.05). The weights are assembled in `forward` from the live parameters with differentiable
 ops, so the bound engine (which re-reads the traced module's values on every call) sees
 training updates and gradients reach the controller's parameters.
 """
@@ -39,8 +41,11 @@ from torch import Tensor, nn
 from spvt_rl.models.controller import MLPController
 from spvt_rl.models.generator import AdditiveLatentGenerator
 
-#: default C_p: the fused chain equals the original where every pixel is >= -C_p
+#: default pixel offset C_i (before `fit_pixel_offsets`): equal where every pixel >= -C_i
 DEFAULT_PIXEL_OFFSET = 64.0
+#: `fit_pixel_offsets`: the smallest offset, and the largest (beyond it a box falls back)
+MIN_PIXEL_OFFSET = 0.25
+MAX_PIXEL_OFFSET = 2.0**64
 
 
 class PerceptionController(nn.Module):
@@ -61,6 +66,13 @@ def power_of_two_at_least(x: float) -> float:
         raise ValueError(f"expected a positive finite number, got {x}")
     mantissa, exponent = math.frexp(x)  # x = mantissa * 2**exponent, 0.5 <= mantissa < 1
     return math.ldexp(1.0, exponent - 1) if mantissa == 0.5 else math.ldexp(1.0, exponent)
+
+
+def powers_of_two_at_least(x: Tensor) -> Tensor:
+    """Elementwise smallest power of two >= x (x > 0 finite), without rounding (frexp)."""
+    mantissa, exponent = torch.frexp(x)
+    exponent = torch.where(mantissa == 0.5, exponent - 1, exponent)
+    return torch.ldexp(torch.ones_like(x), exponent)
 
 
 def _linear_relu_layers(seq: nn.Sequential, final: type[nn.Module] | None) -> list[int] | None:
@@ -128,7 +140,11 @@ class FusedPerceptionController(nn.Module):
         self.latent_bound = float(latent_bound)
         # C: z + C >= C - b >= b > 0 on [-b, b]
         self.latent_offset = power_of_two_at_least(2.0 * latent_bound) if latent_bound else 1.0
-        self.pixel_offset = float(pixel_offset)
+        pixels = generator.latent.weight.shape[0]
+        weight = generator.latent.weight
+        self.register_buffer(
+            "pixel_offset", weight.new_full((pixels,), float(pixel_offset)), persistent=False
+        )
         self._scene = _linear_relu_layers(generator.scene, None)
         self._control = _linear_relu_layers(controller.network, nn.Tanh)
         # the plain composition, for boxes where the precondition fails (not a submodule:
@@ -145,8 +161,22 @@ class FusedPerceptionController(nn.Module):
         `z_lower` [B, m] and whose generator image is >= `image_lower` [B, ...] (a sound
         lower bound over the box, e.g. IBP's). Non-finite bounds fail."""
         z_ok = (z_lower >= -self.latent_offset).all(dim=1)
-        p_ok = (image_lower.flatten(1) >= -self.pixel_offset).all(dim=1)
+        offset = self.pixel_offset.to(image_lower.device, image_lower.dtype)
+        p_ok = (image_lower.flatten(1) >= -offset).all(dim=1)
         return z_ok & p_ok
+
+    @torch.no_grad()
+    def fit_pixel_offsets(self, image_lower: Tensor) -> None:
+        """Set the offsets C_i to the smallest powers of two >= max(2 max_b(-l_bi), 1/4)
+        over the rows b with finite bounds, capped at MAX_PIXEL_OFFSET (rows beyond the cap
+        then fail `holds`): p_i + C_i >= |l_bi| > 0 keeps the pixel neurons visibly stable
+        and the offsets small (tight rounding budgets)."""
+        low = image_lower.detach().flatten(1).to(torch.float64)
+        low = torch.where(torch.isfinite(low), low, torch.zeros_like(low))
+        need = (-2.0 * low).amax(dim=0).clamp(MIN_PIXEL_OFFSET, MAX_PIXEL_OFFSET)
+        offset = powers_of_two_at_least(need)
+        weight = self.generator.latent.weight  # follows the networks' current device and dtype
+        self.pixel_offset = offset.to(weight.device, weight.dtype)
 
     def layers(self) -> list[tuple[Tensor, Tensor]]:
         """(weight, bias) of every fused dense layer, assembled from the live parameters."""
@@ -155,7 +185,7 @@ class FusedPerceptionController(nn.Module):
         control = [c.network[k] for k in self._control]
         W = g.latent.weight  # [P, m]
         pixels, m = W.shape
-        C, Cp = self.latent_offset, self.pixel_offset
+        C, Cp = self.latent_offset, self.pixel_offset.to(W)  # Cp: [P], powers of two
 
         def bias(lin: nn.Linear) -> Tensor:
             return lin.bias if lin.bias is not None else lin.weight.new_zeros(lin.out_features)
@@ -193,16 +223,16 @@ class FusedPerceptionController(nn.Module):
             )
             out.append((w, torch.cat([bias(s), carried_bias])))
             width = rows
-        # pixel layer: r = S h + b_S + W u - W v + C_p e and t = C_p (P of them)
+        # pixel layer: r_i = S_i h + b_S,i + W_i u - W_i v + C_i e and t_i = C_i
         s = scene[-1]
         w = torch.cat(
             [
-                torch.cat([s.weight, W, -W, W.new_full((pixels, 1), Cp)], 1),
+                torch.cat([s.weight, W, -W, Cp.unsqueeze(1)], 1),
                 zeros(W, pixels, width + 2 * m + 1),
             ],
             0,
         )
-        out.append((w, torch.cat([bias(s), W.new_full((pixels,), Cp)])))
+        out.append((w, torch.cat([bias(s), Cp])))
         # controller: [W1, -W1] on [r, t], then its own layers
         first = control[0]
         out.append((torch.cat([first.weight, -first.weight], 1), bias(first)))

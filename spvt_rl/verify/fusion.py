@@ -1,11 +1,11 @@
 """Bounding the perception-control composition, through the fused dense chain where it is exact.
 
 `spvt_rl.models.closed_loop.FusedPerceptionController` equals controller(generator(z, c)) only
-on boxes where its ReLU preconditions hold (z >= -C, every pixel >= -C_p). This module checks
-them on every box with a cheap IBP pass on the generator (a sound lower bound on its image)
-and bounds the rows that pass on the fused module (fast dense-chain pass) and the others on the
-plain `PerceptionController`: a fused bound is never used where it could describe another
-function.
+on boxes where its ReLU preconditions hold (z >= -C, every pixel p_i >= -C_i). For every batch
+this module takes a cheap IBP pass on the generator (a sound lower bound on its image), fits
+the pixel offsets C_i to it, checks the preconditions per box, and bounds the boxes that pass
+on the fused module (fast dense-chain pass) and the others on the plain `PerceptionController`:
+a fused bound is never used where it could describe another function.
 """
 
 from __future__ import annotations
@@ -19,14 +19,24 @@ from torch import Tensor, nn
 from spvt_rl.bounds import InputRows, compute_bounds
 from spvt_rl.models.closed_loop import FusedPerceptionController
 
+#: methods bounded through the fused chain: those with CROWN intermediate bounds, where the
+#: dense-chain pass is 3-4x faster; with IBP intermediates (ibp, crown-ibp) the generic pass
+#: is as fast already (about 1 ms per state on the lane-sized pair) and the plain one is used
+FUSED_METHODS = ("crown", "alpha-crown")
+
 
 def fusion_holds(
     module: FusedPerceptionController, lower: Sequence[Tensor], upper: Sequence[Tensor]
 ) -> Tensor:
     """Bool [B]: the fused module equals the plain composition on box b (z, condition)."""
+    return module.holds(lower[0], _image_lower(module, lower, upper))
+
+
+def _image_lower(module: FusedPerceptionController, lower, upper) -> Tensor:
+    """A sound lower bound on the generator's image over the boxes (IBP, cheap)."""
     with torch.no_grad():
         image_lo, _ = compute_bounds(module.generator, tuple(lower), tuple(upper), method="ibp")
-    return module.holds(lower[0], image_lo)
+    return image_lo
 
 
 def _bound(
@@ -53,12 +63,18 @@ def bound_composition(
 ) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
     """(lb, ub, row_lb, row_ub) of `module` over the boxes (row bounds None without `rows`).
 
-    A `FusedPerceptionController` bounds the boxes where `fusion_holds` and hands the others
-    to its plain composition; any other module is bounded as it is."""
+    A `FusedPerceptionController` (with a method in FUSED_METHODS) first fits its pixel offsets to the batch's IBP image
+    bound, then bounds the boxes where its precondition holds and hands the others (non-finite
+    or huge image bounds, or a latent box beyond [-C, C]) to its plain composition; any other
+    module is bounded as it is."""
     lower, upper = tuple(lower), tuple(upper)
     if not isinstance(module, FusedPerceptionController):
         return _bound(module, lower, upper, method, rows, options)
-    ok = fusion_holds(module, lower, upper)
+    if method not in FUSED_METHODS:
+        return _bound(module.plain, lower, upper, method, rows, options)
+    image_lo = _image_lower(module, lower, upper)
+    module.fit_pixel_offsets(image_lo)
+    ok = module.holds(lower[0], image_lo)
     if bool(ok.all()):
         return _bound(module, lower, upper, method, rows, options)
     if not bool(ok.any()):
