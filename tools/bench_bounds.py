@@ -5,7 +5,13 @@ Cases:
          z in [-0.8, 0.8]^10, state box of width (2 cm, 0.5 deg) around the released states;
   drone  a drone-sized CNN generator (7-dim state + 10-dim latent -> 64x64, base 24 channels,
          2 residual blocks, BatchNorm2d, ConvTranspose2d; the project's CNNGenerator) followed by
-         an MLP controller (512, 512, 512, 100) -> 4, batch 32.
+         an MLP controller (512, 512, 512, 100) -> 4, batch 32;
+  additive, additive-fused
+         a lane-sized AdditiveLatentGenerator(scene_activation="none", hidden (256, 256),
+         condition 6, latent 10, 8x16 images) + MLPController (128, 64, 32, 8) -> 1, random
+         weights, 200 point states, z in [-1, 1]^10: the plain composition (generic pass) and
+         the exact fused dense chain (`perception_module`, through
+         `spvt_rl.verify.fusion.bound_composition`: its IBP precondition check included).
 
 Each (case, method) runs in its own subprocess so its peak resident memory is its own; the
 table shows the wall time of the best of `--repeat` runs, the CPU time of the process (all
@@ -14,6 +20,7 @@ above the process's baseline after loading the models. Usage (from the repositor
 
     python tools/bench_bounds.py                       # both cases, all four methods
     python tools/bench_bounds.py --cases carla --methods crown --repeat 3
+    python tools/bench_bounds.py --cases additive additive-fused --methods crown --threads 1
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ METHODS = ("ibp", "crown", "crown-ibp", "alpha-crown")
 # Drone case: CROWN intermediate bounds for its conv layers (6k-25k neurons, each a backward
 # pass through the whole generator) would take hours, so CROWN keeps IBP bounds for layers
 # with more than 128 unstable neurons and alpha-CROWN optimises over IBP intermediates.
+CASES = ("carla", "drone", "additive", "additive-fused")
 DRONE_METHOD_OPTIONS = {
     "crown": {"crown_max_neurons": 128},
     "alpha-crown": {"intermediate": "ibp"},
@@ -96,24 +104,44 @@ def _drone_case(batch: int):
     return module, (z_lo, s - half), (z_hi, s + half)
 
 
+def _additive_case(batch: int, fused: bool):
+    import torch
+
+    from spvt_rl.models.closed_loop import PerceptionController, perception_module
+    from spvt_rl.models.controller import MLPController
+    from spvt_rl.models.generator import AdditiveLatentGenerator
+
+    torch.manual_seed(0)
+    g = AdditiveLatentGenerator(10, 6, (1, 8, 16), hidden=(256, 256), scene_activation="none")
+    c = MLPController((1, 8, 16), 1, hidden=(128, 64, 32, 8))
+    g, c = g.double().eval(), c.double().eval()
+    module = perception_module(g, c, 1.0) if fused else PerceptionController(g, c)
+    s = torch.randn(batch, 6, dtype=torch.float64) * 0.3
+    z = torch.ones(batch, 10, dtype=torch.float64)
+    return module, (-z, s), (z, s)
+
+
 def worker(args: argparse.Namespace) -> None:
     import torch
 
-    from spvt_rl.bounds import compute_bounds
+    from spvt_rl.verify.fusion import bound_composition
 
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.case == "carla":
         module, lo, hi = _carla_case(Path(args.reference_dir), args.batch)
-    else:
+    elif args.case == "drone":
         module, lo, hi = _drone_case(args.batch)
+    else:
+        module, lo, hi = _additive_case(args.batch, fused=args.case == "additive-fused")
     options = json.loads(args.options)
     base = _rss_mb()
     times, cpu = [], []
     with torch.no_grad():
         for _ in range(args.repeat):
             t0, c0 = time.perf_counter(), time.process_time()
-            lb, ub = compute_bounds(module, lo, hi, args.method, **options)
+            # compute_bounds, or the fused chain where its precondition holds
+            lb, ub, _, _ = bound_composition(module, lo, hi, args.method, **options)
             times.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
     batch = lo[0].shape[0]
@@ -130,18 +158,21 @@ def worker(args: argparse.Namespace) -> None:
     )
 
 
+def _batch(args: argparse.Namespace, case: str) -> int:
+    return {"carla": args.carla_batch, "drone": args.drone_batch}.get(case, args.additive_batch)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawTextHelpFormatter
     )
     parser.add_argument("--reference-dir", default=str(REPO_ROOT.parent / "shared/reference/spvt_carla"),
                         help="folder with the authors' CARLA models (default: ../shared/...)")  # fmt: skip
-    parser.add_argument(
-        "--cases", nargs="+", default=["carla", "drone"], choices=["carla", "drone"]
-    )
+    parser.add_argument("--cases", nargs="+", default=["carla", "drone"], choices=list(CASES))
     parser.add_argument("--methods", nargs="+", default=list(METHODS))
     parser.add_argument("--carla-batch", type=int, default=2000)
     parser.add_argument("--drone-batch", type=int, default=32)
+    parser.add_argument("--additive-batch", type=int, default=200)
     parser.add_argument("--repeat", type=int, default=2, help="runs per entry (best is shown)")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
     parser.add_argument("--options", default="{}", help="JSON keyword options for compute_bounds")
@@ -153,7 +184,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.worker:
         args.case, args.method = args.worker
-        args.batch = args.carla_batch if args.case == "carla" else args.drone_batch
+        args.batch = _batch(args, args.case)
         worker(args)
         return
 
@@ -166,7 +197,7 @@ def main() -> None:
         if case == "carla" and not (Path(args.reference_dir) / "mlp_generator.pth").is_file():
             print(f"skipping carla: reference models not found in {args.reference_dir}")
             continue
-        batch = args.carla_batch if case == "carla" else args.drone_batch
+        batch = _batch(args, case)
         for method in args.methods:
             options = json.loads(args.options)
             if case == "drone":
@@ -175,6 +206,7 @@ def main() -> None:
             cmd = [sys.executable, __file__, "--worker", case, method,
                    "--reference-dir", args.reference_dir, "--carla-batch", str(args.carla_batch),
                    "--drone-batch", str(args.drone_batch), "--repeat", str(args.repeat),
+                   "--additive-batch", str(args.additive_batch),
                    "--threads", str(args.threads), "--options", json.dumps(options)]  # fmt: skip
             print(f"  running {case} / {method} (batch {batch}, options {options}) ...", flush=True)
             try:
