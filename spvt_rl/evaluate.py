@@ -31,6 +31,7 @@ from spvt_rl.runtime import make_generator, resolve_device
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
 from spvt_rl.tasks.rollout import Rollouts, rollout
+from spvt_rl.verify.command import load_controllers, load_models, parse_controller_specs
 
 RETURNS_CSV = "eval_returns.csv"
 SUMMARY_CSV = "eval_summary.csv"
@@ -213,8 +214,6 @@ def controller_specs(cfg: DictConfig) -> Sequence[str]:
 
 
 def run(cfg: DictConfig, out_dir: Path) -> dict[str, dict[str, float]]:
-    from spvt_rl.verify.command import load_controllers, load_models, parse_controller_specs
-
     task = make_task(cfg.task)
     ev = cfg.evaluate
     specs = controller_specs(cfg)

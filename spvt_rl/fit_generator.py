@@ -30,6 +30,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch import Tensor, nn
 
 from spvt_rl.config import hydra_command, sibling_config, to_container
+from spvt_rl.data import dataset as ds
 from spvt_rl.loggers import close_logger, log_scalars, make_logger
 from spvt_rl.models.checkpoint import build_module, load_checkpoint, load_module, save_checkpoint
 from spvt_rl.models.discriminator import init_orthogonal_
@@ -93,8 +94,6 @@ def load_generator_data(cfg: DictConfig, task: Task) -> dict[str, Any]:
 
     Returns {"key", "images", "states", "train_index", "heldout_index"} (CPU tensors).
     """
-    from spvt_rl.data import dataset as ds
-
     data = ds.ensure_dataset(cfg)
     images, states = ds.dataset_tensors(data)
     key = ds.dataset_key(cfg)
@@ -192,8 +191,6 @@ def _source_config(cfg: DictConfig) -> DictConfig | None:
 
 def generator_stage(cfg: DictConfig, latent_dim: int | None = None) -> Stage:
     """The cached stage of the configured generator (latent_dim overrides the config's)."""
-    from spvt_rl.data import dataset as ds
-
     task = make_task(cfg.task)
     gan = {k: to_container(cfg.gan).get(k) for k in _GAN_KEY_FIELDS}
     source = _source_config(cfg)

@@ -23,10 +23,18 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from spvt_rl import atomic
+from spvt_rl import atomic, collect, evaluate, fit_generator, invert, pretrain, train
 from spvt_rl.config import hydra_command
+from spvt_rl.evaluate import has_camera
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
+from spvt_rl.verify import command as verify_command
+from spvt_rl.verify.report import (
+    SUMMARY_JSON,
+    informativeness_lines,
+    read_curve_csv,
+    read_spv_summary,
+)
 
 STAGES = ("collect", "fit_generator", "invert", "pretrain", "train", "verify", "evaluate")
 REPORT_FILE = "report.md"
@@ -66,10 +74,6 @@ class _Clock:
 
 
 def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
-    from spvt_rl import collect, evaluate, fit_generator, invert, pretrain, train
-    from spvt_rl.evaluate import has_camera
-    from spvt_rl.verify import command as verify_command
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -130,15 +134,11 @@ def _image(lines: list[str], out_dir: Path, rel: str, alt: str) -> None:
 
 
 def _spv_rows(path: Path) -> list[dict[str, Any]]:
-    from spvt_rl.verify.report import read_curve_csv
-
     return read_curve_csv(path) if path.is_file() else []
 
 
 def _spv_verdict_lines(verify_dir: Path) -> list[str]:
     """The verify stage's dynamics-only line, vacuity verdicts and action widths."""
-    from spvt_rl.verify.report import SUMMARY_JSON, informativeness_lines, read_spv_summary
-
     verdicts = read_spv_summary(verify_dir / SUMMARY_JSON)
     return [] if verdicts is None else informativeness_lines(verdicts, level=3)
 

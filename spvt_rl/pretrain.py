@@ -28,6 +28,8 @@ from omegaconf import DictConfig, OmegaConf
 from torch import Tensor, nn
 
 from spvt_rl.config import hydra_command, sibling_config, to_container
+from spvt_rl.data import dataset as ds
+from spvt_rl.fit_generator import ensure_generator, generator_stage, torch_threads
 from spvt_rl.loggers import close_logger, make_logger
 from spvt_rl.models.checkpoint import build_module, load_module, save_checkpoint
 from spvt_rl.models.nuisance import LatentProjection
@@ -105,8 +107,6 @@ def _source_config(cfg: DictConfig) -> DictConfig | None:
 
 # ---- the stage ---------------------------------------------------------------------------------
 def anchor_stage(cfg: DictConfig) -> Stage:
-    from spvt_rl.data import dataset as ds
-
     task = make_task(cfg.task)
     method = anchor_method(cfg, task)
     pre = to_container(cfg.pretrain)
@@ -116,14 +116,10 @@ def anchor_stage(cfg: DictConfig) -> Stage:
         source = _source_config(cfg)
         parts.append(anchor_stage(source).key if source is not None else None)
         if pre.get("project_latent"):
-            from spvt_rl.fit_generator import generator_stage
-
             parts.append({"project_latent": generator_stage(cfg).key})
     else:
         parts.append(pre["ppo"])
         if pre["ppo"]["obs"] == "generator":
-            from spvt_rl.fit_generator import generator_stage
-
             parts.append(generator_stage(cfg).key)
     return make_stage(cfg.home, task.name, "anchor", *parts)
 
@@ -132,7 +128,6 @@ def anchor_artifact(cfg: DictConfig, log_dir: Path | None = None) -> Path:
     """Folder of the anchor artifact, trained first when absent (and announced)."""
     stage = anchor_stage(cfg)
     resume = stage.path.with_name(stage.path.name + ".resume")
-    from spvt_rl.fit_generator import torch_threads
 
     def build(tmp: Path) -> None:
         with torch_threads(cfg.pretrain.get("threads")):
@@ -187,8 +182,6 @@ def _build_anchor(cfg: DictConfig, out: Path, resume: Path, log_dir: Path) -> No
 
 
 def _train_imitation(cfg, task, controller, rng, logger, resume, device):
-    from spvt_rl.data import dataset as ds
-
     data_cfg = imitation_data_config(cfg)
     images, states = ds.dataset_tensors(ds.ensure_dataset(data_cfg))
     targets = task.expert_output(states.float())
@@ -241,8 +234,6 @@ def _latent_projection(cfg: DictConfig, controller: nn.Module) -> LatentProjecti
     """`pretrain.project_latent`: the cached generator's projection, applied to `controller`."""
     if not cfg.pretrain.get("project_latent"):
         return None
-    from spvt_rl.fit_generator import ensure_generator
-
     projection = LatentProjection(ensure_generator(cfg))
     projection.project_(controller)
     print("[spvt-rl] anchor: first layer kept orthogonal to the generator's latent directions")
@@ -255,8 +246,6 @@ def _train_ppo(cfg, task, controller, rng, logger, resume, device):
     obs = str(ppo.get("obs", "camera"))
     generator = None
     if obs == "generator":
-        from spvt_rl.fit_generator import ensure_generator
-
         generator = ensure_generator(cfg)
     elif obs != "camera":
         raise ValueError(f"pretrain.ppo.obs must be camera or generator, got {obs!r}")

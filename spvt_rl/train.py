@@ -37,6 +37,7 @@ from spvt_rl import atomic
 from spvt_rl.config import hydra_command, override_arg, to_container
 from spvt_rl.loggers import close_logger, make_logger
 from spvt_rl.models.checkpoint import load_checkpoint, load_state_into, save_checkpoint
+from spvt_rl.pretrain import ANCHOR_FILE
 from spvt_rl.runtime import (
     derived_seed,
     make_generator,
@@ -48,6 +49,18 @@ from spvt_rl.stages import make_stage
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.curriculum import Curriculum
+from spvt_rl.trainers.ppo_safety import PPOSafetySPVT
+from spvt_rl.trainers.supervised import AdaptiveSettings, SupervisedSettings, SupervisedSPVT
+from spvt_rl.verify import stats
+from spvt_rl.verify.command import (
+    _fallback_arch,
+    load_initial_states,
+    load_models,
+    reach_options,
+    resolve_image_eps,
+    run_spv,
+)
+from spvt_rl.verify.report import vacuity_fields
 
 CONTROLLER_FILE = "controller.pt"
 STOPPED_CONTROLLER_FILE = "controller_at_stop.pt"
@@ -71,8 +84,6 @@ def split_initial_states(cfg: DictConfig, task: Task) -> tuple[StateDraw, Tensor
     pool = getattr(task, "reference_states", None)
     user_states = cfg.verify.get("initial_states")
     if user_states:
-        from spvt_rl.verify.command import load_initial_states
-
         spv = load_initial_states(user_states, task)
         if pool is not None:
             keep = ~_rows_in(pool, spv)
@@ -118,13 +129,9 @@ def controller_arch(task: Task, anchor: nn.Module, cfg: DictConfig) -> dict[str,
     """The anchor's architecture (the trained controller has the same)."""
     folder = getattr(anchor, "artifact_dir", None)
     if folder is not None:
-        from spvt_rl.pretrain import ANCHOR_FILE
-
         payload = load_checkpoint(Path(folder) / ANCHOR_FILE)
         if "arch" in payload:
             return dict(payload["arch"])
-    from spvt_rl.verify.command import _fallback_arch
-
     return _fallback_arch(cfg, task)
 
 
@@ -253,12 +260,6 @@ def build_trainer(
     kind = str(cfg.trainer.kind)
     bound_options = to_container(cfg.loss.get("bound_options")) or {}
     if kind == "supervised":
-        from spvt_rl.trainers.supervised import (
-            AdaptiveSettings,
-            SupervisedSettings,
-            SupervisedSPVT,
-        )
-
         settings = SupervisedSettings.from_mapping({**_merged(cfg), "image_eps": image_eps})
         curriculum = Curriculum.from_config(to_container(cfg.curriculum), total=settings.epochs)
         return SupervisedSPVT(
@@ -268,8 +269,6 @@ def build_trainer(
             logger=logger, bound_options=bound_options,
         )  # fmt: skip
     if kind == "ppo":
-        from spvt_rl.trainers.ppo_safety import PPOSafetySPVT
-
         return PPOSafetySPVT.from_config(
             cfg, task, generator, anchor, draw, checkpoint=checkpoint, logger=logger,
             image_eps=image_eps, bound_options=bound_options,
@@ -279,9 +278,6 @@ def build_trainer(
 
 def _table(curves: Mapping[str, Any], k_max: int, delta: float) -> dict[str, dict[str, Any]]:
     """results.json fields per controller: verified, Hoeffding, dynamics-only and vacuity."""
-    from spvt_rl.verify import stats
-    from spvt_rl.verify.report import vacuity_fields
-
     out: dict[str, dict[str, Any]] = {}
     for name, r in curves.items():
         steps = np.asarray(r.verified_steps)
@@ -304,8 +300,6 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     seed_everything(int(cfg.seed))
     device = resolve_device(str(cfg.device))
     task = make_task(cfg.task)
-    from spvt_rl.verify.command import load_models, reach_options, resolve_image_eps, run_spv
-
     generator, anchor = load_models(cfg, task)
     generator, anchor = generator.to(device).eval(), anchor.to(device).eval()
     image_eps = resolve_image_eps(cfg.verify.get("image_eps", 0.0), task, generator)

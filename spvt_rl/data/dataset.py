@@ -41,6 +41,7 @@ from torch import Tensor
 
 from spvt_rl.config import to_container
 from spvt_rl.stages import Stage, make_stage
+from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
 
 DATA_DIR = "data"
@@ -525,8 +526,6 @@ def dataset_key(cfg) -> str:
 
 def ensure_dataset(cfg, *, force: bool = False) -> ImageStateDataset:
     """Build (once) and load the dataset of `cfg` (`cfg.task`, `cfg.data`, `cfg.seed`)."""
-    from spvt_rl.tasks import make_task
-
     data = data_settings(cfg)
     stage = dataset_stage(cfg)
     task = make_task(cfg.task)

@@ -15,6 +15,8 @@ import torch
 from torch import Tensor, nn
 from torch.nn.utils.parametrizations import spectral_norm
 
+from spvt_rl.models.checkpoint import register_architecture
+
 
 def _conv_trunk(
     image_shape: Sequence[int],
@@ -132,8 +134,6 @@ def init_orthogonal_(module: nn.Module) -> nn.Module:
 
 
 def _register() -> None:
-    from spvt_rl.models.checkpoint import register_architecture
-
     register_architecture("projection_discriminator", ConditionalDiscriminator)
     register_architecture("latent_encoder", LatentEncoder)
 

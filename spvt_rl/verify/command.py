@@ -26,6 +26,9 @@ from tqdm.auto import tqdm
 
 from spvt_rl import atomic
 from spvt_rl.config import to_container
+from spvt_rl.fit_generator import ensure_generator
+from spvt_rl.models.checkpoint import load_module, read_torch_file
+from spvt_rl.pretrain import ensure_anchor
 from spvt_rl.runtime import make_generator, resolve_device, resolve_dtype
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
@@ -54,21 +57,19 @@ def load_models(cfg: DictConfig, task: Task, need_anchor: bool = True):
     path = (cfg.get("verify") or {}).get("generator")
     generator = load_generator_file(path, task) if path else task.pretrained_generator()
     if generator is None:
-        generator = _stage_function("spvt_rl.fit_generator", "ensure_generator")(cfg)
+        generator = ensure_generator(cfg)
     check_model_shapes(task, generator, generator_name=str(path) if path else None)
     anchor = None
     if need_anchor:
         anchor = task.pretrained_anchor()
         if anchor is None:
-            anchor = _stage_function("spvt_rl.pretrain", "ensure_anchor")(cfg)
+            anchor = ensure_anchor(cfg)
     return generator, anchor
 
 
 def load_generator_file(path: str | Path, task: Task) -> nn.Module:
     """A generator checkpoint as `fit_generator` saves it (`verify.generator=.../generator.pt`);
     its folder becomes `artifact_dir`, so `verify.image_eps=auto` reads assumption1.json there."""
-    from spvt_rl.models.checkpoint import load_module
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"verify.generator: file not found: {path}")
@@ -82,19 +83,6 @@ def load_generator_file(path: str | Path, task: Task) -> nn.Module:
     generator.artifact_dir = path.parent
     generator.latent_bound = float(task.latent_bound)
     return generator
-
-
-def _stage_function(module_name: str, function: str):
-    import importlib
-
-    try:
-        module = importlib.import_module(module_name)
-        return getattr(module, function)
-    except (ImportError, AttributeError) as err:
-        raise RuntimeError(
-            f"this task has no released models and {module_name}.{function} is not available "
-            f"yet ({err}); pass a task that ships its models (e.g. task=carla_ref)"
-        ) from err
 
 
 def generator_artifact_dir(task: Task, generator: nn.Module) -> Path | None:
@@ -187,8 +175,6 @@ def load_controllers(
     """Controllers by name (see `parse_controller_specs`), each checked against the task
     before any heavy work: its checkpoint, its input and output shapes, and an output bounded
     to the task's action range."""
-    from spvt_rl.models.checkpoint import load_module
-
     out: dict[str, nn.Module] = {}
     for name, path in parse_controller_specs(specs):
         if path is None:
@@ -210,8 +196,6 @@ def load_controllers(
 def load_initial_states(path: str | Path, task: Task) -> Tensor:
     """A `.pt` tensor [N, state_dim] in the task's user units -> SI states; refused when not
     finite or outside the support of the task's initial distribution (when it has one)."""
-    from spvt_rl.models.checkpoint import read_torch_file
-
     path = Path(path)
     states = read_torch_file(path, "verify.initial_states file (a tensor [N, state_dim])")
     if not isinstance(states, Tensor) or states.ndim != 2 or states.shape[1] != task.state_dim:

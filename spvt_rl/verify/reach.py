@@ -39,6 +39,7 @@ import torch.fx as fx
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from spvt_rl.bounds import InputRows, compute_bounds
 from spvt_rl.models.closed_loop import PerceptionController
 from spvt_rl.tasks.base import Task
 from spvt_rl.verify.split import DEFAULT_MAX_PIECES, check_split, merge_pieces, split_boxes
@@ -73,17 +74,6 @@ def normalise_method(method: str) -> str:
     if name not in METHODS:
         raise ValueError(f"unknown bound method {method!r}; choose one of {', '.join(METHODS)}")
     return name
-
-
-def _compute_bounds() -> Callable[..., tuple[Tensor, Tensor]]:
-    try:
-        from spvt_rl.bounds import compute_bounds
-    except ImportError as err:  # the engine lands in its own issue
-        raise ImportError(
-            "spvt_rl.bounds.compute_bounds is not available; the bound engine is required "
-            f"for reachability ({err})"
-        ) from err
-    return compute_bounds
 
 
 def _check_eval_mode(*modules: nn.Module) -> None:
@@ -278,8 +268,6 @@ def coupling_rows(task: Task, dtype: torch.dtype, device: torch.device):
     spec = task.step_coupling()
     if spec is None:
         return None
-    from spvt_rl.bounds import InputRows
-
     index, weights = spec
     return InputRows(index.to(device), (None, weights.to(device=device, dtype=dtype)))
 
@@ -301,7 +289,6 @@ def step_inputs(
     its coupling rows (else None, None). One bound pass either way (two with image_eps > 0,
     where the controller no longer sees the state and nothing is coupled). `module`: a
     prebuilt `PerceptionController(generator, controller)` to reuse."""
-    compute_bounds = _compute_bounds()
     method = normalise_method(method)
     c_lo, c_hi = task.condition_bounds(s_lo, s_hi)
     z_lo, z_hi = task.latent_box(s_lo.shape[0], device=s_lo.device, dtype=s_lo.dtype)
