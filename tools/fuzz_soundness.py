@@ -68,6 +68,7 @@ import json
 import math
 import os
 import random
+import re
 import sys
 import time
 from collections import Counter
@@ -761,6 +762,7 @@ class Report:
     mp_checks: int = 0
     refused: Counter = field(default_factory=Counter)
     errors: list[str] = field(default_factory=list)
+    crash_kinds: dict[str, list[str]] = field(default_factory=dict)
     violations: list[Violation] = field(default_factory=list)
 
     @property
@@ -777,6 +779,14 @@ class Report:
 def _short(err: Exception) -> str:
     text = f"{type(err).__name__}: {err}".splitlines()[0]
     return text[:160]
+
+
+def note_crash(report: Report, where: str, err: Exception, path: str) -> None:
+    """Keep a crash (an exception that is not a clear refusal), grouped by its message with
+    the numbers taken out."""
+    line = f"{where}: {_short(err)} {path}"
+    report.errors.append(line)
+    report.crash_kinds.setdefault(re.sub(r"[0-9]+", "N", _short(err)), []).append(line)
 
 
 def net_tags(spec: dict) -> list[str]:
@@ -909,7 +919,7 @@ class NetworkCase:
         except Exception as err:  # a crash is a finding too: keep fuzzing, list it
             path = save(out, f"net{self.index:05d}_run{report.bound_runs:06d}_crash",
                         self.payload(run, rows, 0))  # fmt: skip
-            report.errors.append(f"network {self.index} {where}: {_short(err)} {path}")
+            note_crash(report, f"network {self.index} {where}", err, path)
             return
         flat = [LD.cast(to_numpy(t).reshape(t.shape[0], -1)) for t in res]
         targets = [Target("bound", flat[0], flat[1], self.ref)]
@@ -1156,7 +1166,10 @@ def fuzz_loop(
         report.refused[_short(err)] += 1
         return
     except Exception as err:
-        report.errors.append(f"loop {index} {where}: {_short(err)}")
+        path = save(out, f"loop{index:05d}_crash",
+                    {"what": "loop", "task": task.name, "loop": loop, "gen_state": cpu_state(gen),
+                     "ctrl_state": cpu_state(ctrl), "dtype": str(dtype), "crash": _short(err)})  # fmt: skip
+        note_crash(report, f"loop {index} {where}", err, path)
         return
     res = dataclasses.replace(res, **{f.name: getattr(res, f.name).cpu()
                                       for f in dataclasses.fields(res)})  # fmt: skip
@@ -1344,7 +1357,8 @@ def summary(report: Report, seconds: float) -> str:
                      f" [{top.confirmed_by}] methods {','.join(methods)}; e.g. {top.repro}")  # fmt: skip
     for msg, n in report.refused.most_common(10):
         lines.append(f"  refused x{n}: {msg}")
-    lines += [f"  CRASH {e}" for e in report.errors[:20]]
+    for kind, es in report.crash_kinds.items():
+        lines.append(f"  {len(es):5d} x CRASH {kind}; e.g. {es[0]}")
     return "\n".join(lines)
 
 
