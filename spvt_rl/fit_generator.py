@@ -284,7 +284,7 @@ def _build_generator(
     disc_arch = _discriminator_arch(cfg, task, arch["condition_scale"])
     generator, encoder, discriminator = (m.to(device) for m in (generator, encoder, discriminator))
 
-    logger = make_logger(cfg.logger, log_dir, "generator")
+    logger = make_logger(cfg.logger, log_dir, "generator", hparams=cfg)
     trainer = CGANTrainer(
         generator,
         discriminator,

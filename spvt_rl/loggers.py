@@ -7,6 +7,10 @@ under `out_dir` (or None for `backend: none`):
 * `wandb`: offline (files under `<out_dir>/wandb`, sync later with `wandb sync`) unless
   `offline: false`, or `offline: auto` and a `WANDB_API_KEY` is set in the environment;
 * `tensorboard`: event files under `<out_dir>/tb`; needs the `tensorboard` package.
+
+W&B and TensorBoard runs are named `<exp_name>_<overrides>` inside a Hydra job (`run_name`), so
+the runs of a sweep read `spvt_adaptive.p=0.3,loss.lambda_safety=2`; `hparams` (the job's config)
+is logged with `log_hparams`, flattened to dotted keys.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from hydra.core.hydra_config import HydraConfig
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger, WandbLogger
 
 from spvt_rl.config import to_container
@@ -34,11 +39,49 @@ def _wandb_offline(setting: Any) -> bool:
     return not os.environ.get("WANDB_API_KEY")
 
 
-def make_logger(cfg: Mapping[str, Any] | Any, out_dir: str | Path, exp_name: str) -> Logger | None:
-    """The TorchRL logger the `logger` config group selects, writing under `out_dir`."""
-    cfg = to_container(cfg) or {}
+def run_name(exp_name: str) -> str:
+    """`exp_name`, then the Hydra job's overrides (`hydra.job.override_dirname`) when it has any:
+    the runs of a sweep are told apart by what they change."""
+    if HydraConfig.initialized():
+        overrides = HydraConfig.get().job.get("override_dirname")
+        if overrides:
+            return f"{exp_name}_{overrides}"  # a folder name too (TensorBoard)
+    return exp_name
+
+
+def flat_hparams(cfg: Mapping[str, Any] | Any) -> dict[str, Any]:
+    """A config as {dotted key: number, bool or string} (what every backend's hparams take)."""
+    out: dict[str, Any] = {}
+
+    def walk(prefix: str, node: Any) -> None:
+        if isinstance(node, Mapping) and node:
+            for key, value in node.items():
+                walk(f"{prefix}{key}.", value)
+        elif isinstance(node, bool | int | float | str):
+            out[prefix[:-1]] = node
+        else:
+            out[prefix[:-1]] = str(node)
+
+    walk("", to_container(cfg) or {})
+    return out
+
+
+def make_logger(
+    cfg: Mapping[str, Any] | Any,
+    out_dir: str | Path,
+    exp_name: str,
+    hparams: Mapping[str, Any] | Any = None,
+) -> Logger | None:
+    """The TorchRL logger the `logger` config group selects, writing under `out_dir`, with
+    `hparams` (e.g. the job's whole config) logged once."""
+    logger = _make_logger(to_container(cfg) or {}, Path(out_dir), exp_name)
+    if logger is not None and hparams is not None:
+        logger.log_hparams(flat_hparams(hparams))
+    return logger
+
+
+def _make_logger(cfg: Mapping[str, Any], out_dir: Path, exp_name: str) -> Logger | None:
     backend = cfg.get("backend", "csv")
-    out_dir = Path(out_dir)
     if backend not in BACKENDS:
         raise ValueError(f"unknown logger backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     if backend == "none":
@@ -50,14 +93,14 @@ def make_logger(cfg: Mapping[str, Any] | Any, out_dir: str | Path, exp_name: str
             raise ImportError(
                 "logger=tensorboard needs the tensorboard package (pip install tensorboard)"
             )
-        return TensorboardLogger(exp_name, log_dir=str(out_dir / "tb"))
+        return TensorboardLogger(run_name(exp_name), log_dir=str(out_dir / "tb"))
     offline = _wandb_offline(cfg.get("offline", "auto"))
     if importlib.util.find_spec("wandb") is None:
         raise ImportError("logger=wandb needs the wandb package (pip install 'spvt-rl[wandb]')")
     if offline:
         os.environ.setdefault("WANDB_MODE", "offline")
     return WandbLogger(
-        exp_name,
+        run_name(exp_name),
         offline=offline,
         save_dir=str(out_dir),
         project=cfg.get("project", "spvt-rl"),

@@ -162,7 +162,7 @@ def _build_anchor(cfg: DictConfig, out: Path, resume: Path, log_dir: Path) -> No
     method = anchor_method(cfg, task)
     arch = controller_arch(cfg, task)
     controller = build_module(arch).to(device)
-    logger = make_logger(cfg.logger, log_dir, "anchor")
+    logger = make_logger(cfg.logger, log_dir, "anchor", hparams=cfg)
     resume.mkdir(parents=True, exist_ok=True)
     info: dict[str, Any] = {"method": method, "task": task.name}
     if method == "imitation":

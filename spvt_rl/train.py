@@ -307,7 +307,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     torch.save(task.to_user_units(spv_states).cpu(), out_dir / SPV_STATES_FILE)
 
     ckpt = checkpoint_path(cfg, task, generator, anchor)
-    logger = make_logger(cfg.logger, out_dir, "spvt")
+    logger = make_logger(cfg.logger, out_dir, "spvt", hparams=cfg)
     trainer = build_trainer(cfg, task, generator, anchor, draw, ckpt, logger, image_eps)
     if cfg.train.get("init"):
         load_initial_controller(trainer.controller, Path(str(cfg.train.init)))

@@ -5,9 +5,13 @@ from __future__ import annotations
 import importlib.util
 
 import pytest
+from hydra import compose as hydra_compose
+from hydra import initialize_config_dir
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import OmegaConf
 
-from spvt_rl.config import compose
-from spvt_rl.loggers import close_logger, log_scalars, make_logger
+from spvt_rl.config import compose, config_dir
+from spvt_rl.loggers import close_logger, flat_hparams, log_scalars, make_logger, run_name
 
 
 def test_csv_logger_writes_scalars(tmp_path):
@@ -44,3 +48,42 @@ def test_wandb_logger_runs_offline(tmp_path, monkeypatch):
     log_scalars(logger, {"loss": 0.25}, step=1, prefix="train/")
     close_logger(logger)
     assert list((tmp_path / "wandb").rglob("*.wandb"))  # offline run files, for `wandb sync`
+
+
+@pytest.fixture
+def sweep_job():
+    """HydraConfig as it is inside one job of `-m loss.lambda_safety=2 adaptive.p=0.3`."""
+    overrides = ["loss.lambda_safety=2", "adaptive.p=0.3", "logger=tensorboard"]
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        cfg = hydra_compose(config_name="config", overrides=overrides, return_hydra_config=True)
+    HydraConfig.instance().set_config(cfg)
+    yield cfg
+    HydraConfig.instance().cfg = None
+
+
+def test_runs_are_named_from_the_overrides(sweep_job):
+    # logger choices are in the name too: Hydra's override_dirname keeps every override
+    assert run_name("spvt") == "spvt_adaptive.p=0.3,logger=tensorboard,loss.lambda_safety=2"
+    HydraConfig.instance().cfg = None
+    assert run_name("spvt") == "spvt"  # outside a Hydra job
+
+
+def test_config_is_logged_flat(tmp_path):
+    cfg = compose(["loss.lambda_safety=2"])
+    flat = flat_hparams(cfg)
+    assert flat["loss.lambda_safety"] == 2 and flat["adaptive.p"] == 0.5
+    assert all(isinstance(v, bool | int | float | str) for v in flat.values())
+    logger = make_logger(cfg.logger, tmp_path, "spvt", hparams=cfg)
+    close_logger(logger)
+    (text,) = (tmp_path / "logs").rglob("hparams*")
+    assert "loss.lambda_safety: 2" in text.read_text()
+
+
+@pytest.mark.skipif(importlib.util.find_spec("tensorboard") is None, reason="no tensorboard")
+def test_tensorboard_run_of_a_sweep_job(tmp_path, sweep_job):
+    cfg = OmegaConf.masked_copy(sweep_job, [k for k in sweep_job if k != "hydra"])
+    logger = make_logger(cfg.logger, tmp_path, "spvt", hparams=cfg)
+    close_logger(logger)
+    (run,) = (tmp_path / "tb").iterdir()
+    assert run.name == "spvt_adaptive.p=0.3,logger=tensorboard,loss.lambda_safety=2"
+    assert list(run.rglob("events.out.tfevents.*"))
