@@ -183,8 +183,8 @@ class FusedPerceptionController(nn.Module):
         g, c = self.generator, self.controller
         scene = [g.scene[k] for k in self._scene]
         control = [c.network[k] for k in self._control]
-        W = g.latent.weight  # [P, m]
-        pixels, m = W.shape
+        W = g.latent.weight  # [P, m]; sizes from the modules (ints, not traced shapes)
+        pixels, m = g.latent.out_features, g.latent.in_features
         C, Cp = self.latent_offset, self.pixel_offset.to(W)  # Cp: [P], powers of two
 
         def bias(lin: nn.Linear) -> Tensor:
@@ -198,7 +198,7 @@ class FusedPerceptionController(nn.Module):
         out: list[tuple[Tensor, Tensor]] = []
         # first scene layer on x = [z, condition * scale] -> [h, u = z + C, v = C, e = 1]
         s0 = scene[0]
-        h0, d = s0.weight.shape
+        h0, d = s0.out_features, s0.in_features
         w = torch.cat(
             [
                 torch.cat([zeros(W, h0, m), s0.weight], 1),

@@ -33,7 +33,7 @@ from tensordict.utils import NestedKey
 from torch import Tensor, nn
 from torchrl.objectives import LossModule
 
-from spvt_rl.models.closed_loop import PerceptionController
+from spvt_rl.models.closed_loop import perception_module
 from spvt_rl.tasks.base import Task
 from spvt_rl.verify.reach import check_controller_output, next_box, normalise_method, step_inputs
 
@@ -120,8 +120,9 @@ class SafetyLoss(LossModule):
         self.skip_saturated = bool(skip_saturated)
         self.coupled = bool(coupled)
         self.horizon = horizon
-        # one persistent composition, so the bound engine traces it once (not every step)
-        self._composed = (PerceptionController(self.generator, controller),)
+        # one persistent composition, so the bound engine traces it once (not every step); the
+        # exact fused dense chain when the pair allows it (`perception_module`)
+        self._composed = (perception_module(self.generator, controller, task.latent_bound),)
         self.register_buffer("beta", torch.as_tensor(task.safety_beta, dtype=torch.float32))
 
     @property

@@ -4,7 +4,9 @@ For a batch of initial state boxes and k = 0..K-1:
 
 1. condition box from the state box (`task.condition_bounds`);
 2. action box of controller(generator(z, condition)) over z in the latent box and the condition
-   box, from ONE `compute_bounds` pass through `PerceptionController(g, c)`; with
+   box, from ONE `compute_bounds` pass through `perception_module(g, c, b)` (the exact fused
+   dense chain for an additive generator + MLP controller where its precondition holds,
+   `spvt_rl.verify.fusion`; else `PerceptionController(g, c)`); with
    `image_eps > 0` (Assumption 1's epsilon, L-inf) two passes instead: the generator's image
    box, widened by eps and clipped to [-1, 1] (sound because true camera images lie in [-1, 1],
    the project's image convention), then the controller on that image box;
@@ -40,8 +42,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from spvt_rl.bounds import InputRows, compute_bounds
-from spvt_rl.models.closed_loop import PerceptionController
+from spvt_rl.models.closed_loop import perception_module
 from spvt_rl.tasks.base import Task
+from spvt_rl.verify.fusion import bound_composition
 from spvt_rl.verify.split import DEFAULT_MAX_PIECES, check_split, merge_pieces, split_boxes
 
 METHODS = ("ibp", "crown", "crown-ibp", "alpha-crown")
@@ -288,22 +291,15 @@ def step_inputs(
     """Action box (a_lo, a_hi) and, when `coupled` and the task offers them, the bounds of
     its coupling rows (else None, None). One bound pass either way (two with image_eps > 0,
     where the controller no longer sees the state and nothing is coupled). `module`: a
-    prebuilt `PerceptionController(generator, controller)` to reuse."""
+    prebuilt `perception_module(generator, controller, task.latent_bound)` to reuse."""
     method = normalise_method(method)
     c_lo, c_hi = task.condition_bounds(s_lo, s_hi)
     z_lo, z_hi = task.latent_box(s_lo.shape[0], device=s_lo.device, dtype=s_lo.dtype)
     if image_eps == 0:
-        module = module if module is not None else PerceptionController(generator, controller)
+        if module is None:
+            module = perception_module(generator, controller, task.latent_bound)
         rows = coupling_rows(task, s_lo.dtype, s_lo.device) if coupled else None
-        if rows is None:
-            a_lo, a_hi = compute_bounds(
-                module, (z_lo, c_lo), (z_hi, c_hi), method=method, **bound_options
-            )
-            return a_lo, a_hi, None, None
-        return compute_bounds(
-            module, (z_lo, c_lo), (z_hi, c_hi), method=method, input_rows=rows,
-            **bound_options,
-        )  # fmt: skip
+        return bound_composition(module, (z_lo, c_lo), (z_hi, c_hi), method, rows, **bound_options)
     if image_eps < 0:
         raise ValueError(f"image_eps must be >= 0, got {image_eps}")
     img_lo, img_hi = compute_bounds(
