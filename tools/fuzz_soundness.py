@@ -416,6 +416,43 @@ def build_net(spec: dict) -> SpecNet:
     return cls(spec).double().eval()
 
 
+def build_model(spec: dict) -> nn.Module:
+    """A spec network, or one of the project's own models (spec {"project": name, ...}:
+    AdditiveLatentGenerator, which reach fuses with an MLPController, or MLPController)."""
+    if "project" not in spec:
+        return build_net(spec)
+    from spvt_rl.models.controller import MLPController
+    from spvt_rl.models.generator import AdditiveLatentGenerator
+
+    cls = AdditiveLatentGenerator if spec["project"] == "additive" else MLPController
+    net = cls(**spec["kwargs"]).double().eval()
+    net.spec = spec
+    return net
+
+
+def reference(net: nn.Module, xs: Sequence[np.ndarray], B: Backend) -> np.ndarray:
+    """Reference outputs [N, n_out] of a spec network or of a project model."""
+    if isinstance(net, SpecNet):
+        return net.ref(xs, B)
+    if net.spec["project"] == "additive":  # tanh?(scene(c * scale)) + latent(z)
+        z, c = xs
+        scene = _sequential_ref(net.scene, c * B.cast(to_numpy(net.condition_scale)), B)
+        return scene + Affine(net.latent, (z.shape[1],)).ref(z, B)
+    return _sequential_ref(net.network, xs[0].reshape(len(xs[0]), -1), B)
+
+
+def _sequential_ref(seq: nn.Sequential, x: np.ndarray, B: Backend) -> np.ndarray:
+    """Linear / BatchNorm1d / ReLU / Tanh layers of a project model, on [N, d] arrays."""
+    for m in seq:
+        if isinstance(m, nn.Linear):
+            x = Affine(m, (x.shape[1],)).ref(x, B)
+        elif isinstance(m, nn.BatchNorm1d):
+            x = Norm(m).ref(x, B)
+        else:
+            x = Act("relu" if isinstance(m, nn.ReLU) else "tanh", False).ref(x, B)
+    return x
+
+
 # ---- drawing random specs --------------------------------------------------------------------
 MAX_NUMEL = 48
 
@@ -587,11 +624,11 @@ def randomize(net: nn.Module, rng: random.Random, seed: int, extreme: float) -> 
                 m.scale.copy_(torch.randn(m.scale.shape, generator=gen, dtype=torch.float64) * 2)
 
 
-def as_dtype(net: SpecNet, dtype: torch.dtype) -> tuple[SpecNet, SpecNet]:
+def as_dtype(net: nn.Module, dtype: torch.dtype) -> tuple[nn.Module, nn.Module]:
     """(the module in `dtype`, a float64 copy with exactly the same weights)."""
-    low = build_net(net.spec).to(dtype).eval()
+    low = build_model(net.spec).to(dtype).eval()
     low.load_state_dict(net.state_dict())
-    exact = build_net(net.spec)
+    exact = build_model(net.spec)
     exact.load_state_dict(low.state_dict())
     return low, exact
 
@@ -1052,14 +1089,14 @@ def ld_step(task: Task, s: np.ndarray, a: np.ndarray, B: Backend = LD) -> np.nda
 
 
 def ld_rollout(
-    task: Task, gen: SpecNet, ctrl: SpecNet, s0: np.ndarray, zs: Sequence[np.ndarray]
+    task: Task, gen: nn.Module, ctrl: nn.Module, s0: np.ndarray, zs: Sequence[np.ndarray]
 ) -> tuple[np.ndarray, np.ndarray]:
     """Extended-precision closed loop: states [K+1, N, n] and outputs [K, N, a]."""
     states, actions, s = [s0], [], s0
     with np.errstate(all="ignore"):
         for z in zs:
-            image = gen.ref([z, ld_condition(task, s)], LD).reshape(len(z), *task.image_shape)
-            a = ctrl.ref([image], LD)
+            image = reference(gen, [z, ld_condition(task, s)], LD)
+            a = reference(ctrl, [image.reshape(len(z), *task.image_shape)], LD)
             s = ld_step(task, s, a)
             states.append(s)
             actions.append(a)
@@ -1075,9 +1112,22 @@ def state_scale(task: Task) -> Tensor:
     return scale
 
 
-def draw_loop(rng: random.Random, seed: int, task: Task, dtype: torch.dtype) -> dict:
-    """Random generator/controller specs, initial boxes and reach settings for `task`."""
+def draw_models(rng: random.Random, task: Task) -> tuple[dict, dict]:
+    """Generator and controller specs for `task`: random spec networks, or (30%, tasks with
+    small images) the project's AdditiveLatentGenerator and MLPController, which reach fuses
+    into one chain when the scene has no output Tanh and the controller no BatchNorm."""
     image = list(task.image_shape)
+    if rng.random() < 0.3 and math.prod(image) <= 512:
+        hidden = [rng.randint(3, 8)] * rng.randint(1, 2)
+        scale = [rng.choice([1.0, 100.0, 57.29577951308232]) for _ in range(task.condition_dim)]
+        gen = {"project": "additive", "kwargs": {
+            "latent_dim": task.latent_dim, "condition_dim": task.condition_dim,
+            "image_shape": image, "hidden": hidden, "condition_scale": scale,
+            "scene_activation": rng.choice(["none", "none", "tanh"])}}  # fmt: skip
+        ctrl = {"project": "mlp", "kwargs": {
+            "image_shape": image, "action_dim": task.action_dim,
+            "hidden": [rng.randint(2, 8)] * rng.randint(1, 2), "batchnorm": rng.random() < 0.3}}  # fmt: skip
+        return gen, ctrl
     gen_spec = draw_spec(rng, [[task.latent_dim], [task.condition_dim]], math.prod(image),
                          rng.randint(1, 3), final="tanh" if rng.random() < 0.7 else None)  # fmt: skip
     gen_spec["body"].append({"kind": "view", "shape": image})
@@ -1093,6 +1143,12 @@ def draw_loop(rng: random.Random, seed: int, task: Task, dtype: torch.dtype) -> 
                                                      "out": width}]  # fmt: skip
     if not bounded and rng.random() < 0.7:
         ctrl_spec["body"].append({"kind": "lit", "ops": [["mul", rng.choice([3.0, 5.0])]]})
+    return gen_spec, ctrl_spec
+
+
+def draw_loop(rng: random.Random, seed: int, task: Task, dtype: torch.dtype) -> dict:
+    """Random generator/controller specs, initial boxes and reach settings for `task`."""
+    gen_spec, ctrl_spec = draw_models(rng, task)
     gen = torch.Generator().manual_seed(seed)
     B = rng.randint(3, 6)
     centre = task.sample_initial_states(B, gen).double()
@@ -1148,7 +1204,7 @@ def fuzz_loop(
     loop = draw_loop(rng, seed, task, dtype)
     nets = []
     for key in ("gen_spec", "ctrl_spec"):
-        net = build_net(loop[key])
+        net = build_model(loop[key])
         randomize(net, rng, seed + len(nets), 0.0)
         nets.append(as_dtype(net, dtype))
     (gen, gen64), (ctrl, ctrl64) = nets
@@ -1187,9 +1243,14 @@ def fuzz_loop(
     found += falsified(task, res, gen64, ctrl64, loop, seed)
     tags = [task.name, loop["method"], f"coupled={loop['coupled']}",
             "split" if loop["split_widths"] else "nosplit", str(dtype).replace("torch.", "")]  # fmt: skip
-    if loop["ctrl_spec"]["body"][-1].get("fn") != "tanh":
+    if "project" in loop["gen_spec"]:
+        tags.append(
+            f"project-models(scene_activation={loop['gen_spec']['kwargs']['scene_activation']})"
+        )
+    elif loop["ctrl_spec"]["body"][-1].get("fn") != "tanh":
         tags.append("unbounded-controller")
-    tags += sorted({*net_tags(loop["gen_spec"]), *net_tags(loop["ctrl_spec"])} & {"lit"})
+    if "project" not in loop["gen_spec"]:
+        tags += sorted({*net_tags(loop["gen_spec"]), *net_tags(loop["ctrl_spec"])} & {"lit"})
     for kind, a, r, detail in found:
         path = save(out, f"loop{index:05d}_{kind}", {"what": "loop", **context, "detail": detail})
         report.violations.append(Violation(kind, where, a, r, "longdouble", tags, path))
@@ -1241,7 +1302,7 @@ def sampled_safety(task: Task, res: ReachResult, states: np.ndarray, B: int, m: 
 
 
 def falsified(
-    task: Task, res: ReachResult, gen64: SpecNet, ctrl64: SpecNet, loop: dict, seed: int
+    task: Task, res: ReachResult, gen64: nn.Module, ctrl64: nn.Module, loop: dict, seed: int
 ) -> list:
     """The project's falsifier (PGD on latent sequences) from each box centre; each witness
     is replayed in extended precision before it counts against a verified box."""
@@ -1369,7 +1430,7 @@ def replay_loop(p: dict) -> None:
     dtype = getattr(torch, p["dtype"].replace("torch.", ""))
     task, loop, nets = make_task(p["task"]), p["loop"], []
     for key in ("gen", "ctrl"):
-        net = build_net(loop[f"{key}_spec"]).to(dtype).eval()
+        net = build_model(loop[f"{key}_spec"]).to(dtype).eval()
         net.load_state_dict(p[f"{key}_state"])
         nets.append(net)
     res = reach(*nets, task, loop["lo"], loop["hi"], loop["K"], loop["method"],
