@@ -15,10 +15,12 @@ It keeps drawing random things and attacks every bound the engine returns:
   its corners, uniform samples and PGD (signed gradient ascent and descent on outputs).
 * **closed loops** on the real tasks (taxi, lane, minicity, drone, carla_ref when the authors'
   files are present) with small random generator and controller nets (a controller sometimes
-  without its final tanh), point and small initial boxes, every method, coupled step on/off and
-  state-box splitting on/off. Attack: sampled initial states and latent sequences (box corners
-  included) and the project's falsifier; every sampled state and action must lie in the box of
-  its step, and no box verified safe may contain an unsafe sampled trajectory.
+  without its final tanh, which reach must refuse) or the project's AdditiveLatentGenerator +
+  MLPController (which reach fuses into one chain when it can), point and small initial boxes,
+  every method, coupled step on/off and state-box splitting on/off. Attack: sampled initial
+  states and latent sequences (box corners included) and the project's falsifier; every
+  sampled state and action must lie in the box of its step, and no box verified safe may
+  contain an unsafe sampled trajectory.
 
 What counts as a violation (the rigorous part)
 ----------------------------------------------
@@ -40,23 +42,26 @@ a float64 bound by a float64 forward would both miss real violations and report 
    So every reported violation is real; none is a rounding artefact of the check itself.
    The one blind zone: an excess below the extended evaluation's error (about 1e-18 of the
    magnitudes) on a sample the 256-bit check never saw; no rounding budget is that small.
-3. The engine documents no rounding budget for float64 bounds, so none is granted. float32 runs
-   (`--dtype float32`) are judged the same way: a float32 engine must carry its own budget.
+3. No tolerance is granted to the engine: its own rounding budget (or outward rounding) is
+   what must make a bound hold for the real-number value. float32 runs (`--dtype float32`,
+   float32 modules and boxes) are judged the same way.
 4. Closed loops are rolled out in the same extended precision (the networks' reference
    forward and an extended-precision port of the bicycle and quadrotor steps with the
    constants the code computes); states and actions must lie in their boxes, strictly. The
    safety of a sampled state is judged on its extended-precision value rounded to float64.
-   Refusals (BoundsError or ValueError naming the problem, e.g. an action box the coupled
-   step cannot take) are counted and listed, never counted as violations.
+   Refusals (BoundsError or ValueError naming the problem, e.g. a controller whose output is
+   not bounded to the action range) are counted and listed, never counted as violations;
+   any other exception is a crash, listed (grouped by message) with a reproduction.
 
 `--device cuda` computes the bounds (and reach) there; sampling, PGD and every reference stay
-on the CPU. Each violation writes a reproduction to `--out`: a `.pt` file with the network spec, its
-state_dict, the boxes, the method and options and the offending point; replay it with
+on the CPU. Each violation (and crash) writes a reproduction to `--out`: a `.pt` file with
+the network spec (or the loop's models, boxes and settings), its state_dict, the boxes, the
+method and options and the offending point; replay it with
 `python tools/fuzz_soundness.py --replay FILE.pt`.
 
 Usage (from the repository root, one thread):
     OMP_NUM_THREADS=1 python tools/fuzz_soundness.py --seed 0 --networks 500 --loops 100 \\
-        --samples 2000 --out outputs/fuzz --minutes 15
+        --samples 2100 --out outputs/fuzz --minutes 15
 """
 
 from __future__ import annotations
