@@ -91,3 +91,22 @@ def test_layers_do_not_import_entry_points(path):
         if name in ENTRY_POINTS
     ]
     assert not bad, f"{module} (a layer) imports entry points: {bad}"
+
+
+@pytest.mark.parametrize("path", modules(), ids=module_name)
+def test_project_imports_sit_at_the_top(path):
+    """A function-local `spvt_rl` import hides an edge between layers (optional third-party
+    packages may still be imported lazily)."""
+    hidden = []
+    for fn in ast.walk(ast.parse(path.read_text())):
+        if isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+            hidden += [
+                f"line {node.lineno} in {fn.name}(): {ast.unparse(node)}"
+                for node in ast.walk(fn)
+                if isinstance(node, ast.Import | ast.ImportFrom)
+                and any(
+                    name.startswith("spvt_rl")
+                    for name, _ in imported_modules(ast.unparse(node), module_name(path))
+                )
+            ]
+    assert not hidden, f"{module_name(path)}: move these imports to the top: {hidden}"
