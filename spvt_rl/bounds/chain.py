@@ -638,6 +638,40 @@ class ChainPath:
             const = lam.new_zeros(lam.shape[:2])
         return self._through_layers(G, gi, lam, const, k - 1, switch, torch.zeros_like(const))
 
+    def _group_terms(self, gi: int, k: int) -> Tensor:
+        """[g, m_k, 3]: `relax_terms(k)` at group gi's unstable neurons (0 on padding)."""
+        key = ("T", gi, k)
+        if key not in self.cache32:
+            G, mk = self.groups[gi], self.m[gi][k]
+            with torch.no_grad():
+                idx, vmask = self.index[k]
+                ids = _take(idx, G)[:, :mk].expand(G.numel(), -1)
+                vm = _take(vmask, G)[:, :mk].unsqueeze(-1)
+                terms = torch.stack(self.relax_terms(k), -1)[G]  # [g, N_k, 3]
+                gathered = torch.gather(terms, 1, ids.unsqueeze(-1).expand(-1, -1, 3))
+                self.cache32[key] = gathered * vm
+        return self.cache32[key]
+
+    def _group_vectors(self, gi: int, i: int, kind: str) -> Tensor:
+        """Per-group columns for a layer-wise step at layer i, per unit |coefficient| on a_i:
+        [g, N_i, 1] the relaxation's budget ("relax"), plus the next GEMM's with W_i ("gemm"),
+        or at the switch ("switch") [g, N_i, 2] (H_i, delta_i) per unit |coefficient| on h_i."""
+        key = ("L", gi, i, kind)
+        if key not in self.cache32:
+            G = self.groups[gi]
+            with torch.no_grad():
+                if kind == "switch":
+                    cols = torch.stack(self.magnitude_terms(i), -1)
+                else:  # |new coefficients| <= |lam| max|slope| (1 + 3u): one product
+                    cols = self.relax_terms(i)[2]
+                    if kind == "gemm":
+                        rel = self.prop.relaxation(self.chain.acts[i])
+                        w = torch.maximum(rel.lw.abs(), rel.uw.abs())[:, 0]
+                        cols = cols + 1.01 * w * self.prop.budget(self.chain.dense[i])
+                    cols = cols.unsqueeze(-1)
+                self.cache32[key] = cols[G]
+        return self.cache32[key]
+
     def _through_layers(
         self,
         G: Tensor,
@@ -655,9 +689,9 @@ class ChainPath:
         dt = lam.dtype
         for i in range(top, switch - 1, -1):
             uw, dw, ub, db = (t[G] for t in self._relaxation_terms(i))
-            step = self.relax_terms(i)[2][G]
-            with torch.no_grad():
-                err = err + torch.bmm(lam.abs(), step.unsqueeze(-1))[..., 0]
+            with torch.no_grad():  # this relaxation and (i > switch) the product with W_i
+                kind = "gemm" if i > switch else "relax"
+                err = err + torch.bmm(lam.abs(), self._group_vectors(gi, i, kind))[..., 0]
             rl = lam.clamp(min=0)
             icpt = torch.bmm(lam, ub.transpose(1, 2)) + torch.bmm(rl, db.transpose(1, 2))
             with torch.no_grad():
@@ -665,12 +699,9 @@ class ChainPath:
             const = const + icpt[..., 0]
             lam = lam * uw + rl * dw  # coefficients on h_i
             if i > switch:
-                node = self.chain.dense[i]
                 with torch.no_grad():
-                    bud = self.prop.budget(node)[G]
-                    err = err + torch.bmm(lam.abs(), bud.unsqueeze(-1))[..., 0]
                     err = err + 2 * unit(dt) * const.abs()
-                layer = self.ops[node]
+                layer = self.ops[self.chain.dense[i]]
                 if layer.bias is not None:
                     const = const + lam @ layer.bias
                 lam = lam @ layer.weight  # one GEMM for the whole group
@@ -678,10 +709,9 @@ class ChainPath:
         with torch.no_grad():
             # into the variable form: |terms| |lam|^T H_switch (+ the constant), the GEMM
             # with P_switch and the error P_switch carries
-            H_s, d_s = (t[G] for t in self.magnitude_terms(switch))
-            S = torch.bmm(lam.abs(), H_s.unsqueeze(-1))[..., 0] + const.abs()
-            err = err + torch.bmm(lam.abs(), d_s.unsqueeze(-1))[..., 0]
-            err = err + gamma(block.shape[-1] + 4, dt) * S
+            Hd = torch.bmm(lam.abs(), self._group_vectors(gi, switch, "switch"))
+            S = Hd[..., 0] + const.abs()
+            err = err + Hd[..., 1] + gamma(block.shape[-1] + 4, dt) * S
         C = torch.matmul(block, lam.transpose(1, 2))  # [g, s_j, R]
         C = torch.cat([C[:, :1] + const.unsqueeze(1), C[:, 1:]], 1)
         return self._substitute(C, switch - 1, gi, S, err)
@@ -883,19 +913,13 @@ class ChainPath:
         far (see the module docstring); the result is lowered by the final budget.
         """
         dt = C.dtype
-        G = self.groups[gi]
         for k in range(top, -1, -1):
             PT_u, uw, dw, ub, db = self._block(gi, k)
             start, mk = self.keep[gi][k].numel(), self.m[gi][k]
             coef = C[:, start : start + mk]
             with torch.no_grad():
                 # |coef| . (g, max|slope| delta, step) at layer k's unstable neurons
-                g_k, hd_k, st_k = self.relax_terms(k)
-                idx, vmask = self.index[k]
-                ids = _take(idx, G)[:, :mk].expand(G.numel(), -1)
-                vm = _take(vmask, G)[:, :mk].unsqueeze(-1)
-                gv = torch.stack([torch.gather(t[G], 1, ids) for t in (g_k, hd_k, st_k)], -1)
-                D = torch.bmm(coef.abs().transpose(1, 2), gv * vm)  # [g, R, 3]
+                D = torch.bmm(coef.abs().transpose(1, 2), self._group_terms(gi, k))  # [g, R, 3]
                 S = S + D[..., 0]
                 # the relaxation, the error P_k carries, the GEMM (mk terms) onto the prefix
                 # and the constant's addition

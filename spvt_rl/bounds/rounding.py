@@ -25,6 +25,12 @@ representable as they are used (the reciprocal of a divisor, an eval BatchNorm's
 carry their own error bound into the same vector. `gamma` keeps 8 spare operations and 1 %
 slack, so the handful of additions around each product and the rounding of the budget
 arithmetic itself are covered too.
+
+The products must be IEEE products in the bound dtype: on a GPU, float32 bounds need TF32
+off (`torch.backends.cuda.matmul.allow_tf32` and `torch.backends.cudnn.allow_tf32`), or the
+float32 budget does not hold; float64 is unaffected. Constant subexpressions that do not
+depend on the inputs are evaluated once by the probe forward in the module's dtype (as the
+module itself computes them); literals and buffers used directly are exact.
 """
 
 from __future__ import annotations
