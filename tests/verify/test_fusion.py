@@ -4,6 +4,7 @@ rounding, a fallback where its precondition fails, and gradients to the controll
 
 from __future__ import annotations
 
+import copy
 import importlib
 
 import pytest
@@ -123,13 +124,15 @@ def test_fused_bounds_contain_sampled_outputs(method, width):
 
 @pytest.mark.parametrize("method", ["crown-ibp", "crown"])
 @pytest.mark.parametrize("width", [0.0, 0.05])
-def test_fused_bound_is_the_generic_bound_up_to_rounding(method, width):
+@pytest.mark.parametrize("intersect", [False, True])
+def test_fused_bound_is_the_generic_bound_up_to_rounding(method, width, intersect):
     gen, ctrl = additive_pair(seed=4, scene=(32, 32), control=(32, 16, 8))
     fused = perception_module(gen, ctrl, 1.0)
     lower, upper = _boxes(16, 1.0, width)
+    opts = {"intersect_intermediate": intersect}
     with torch.no_grad():
-        lo, hi, _, _ = bound_composition(fused, lower, upper, method)
-        g_lo, g_hi = compute_bounds(fused.plain, lower, upper, method=method)
+        lo, hi, _, _ = bound_composition(fused, lower, upper, method, **opts)
+        g_lo, g_hi = compute_bounds(fused.plain, lower, upper, method=method, **opts)
     assert (lo - g_lo).abs().max() <= 1e-9
     assert (hi - g_hi).abs().max() <= 1e-9
 
@@ -240,3 +243,27 @@ def test_safety_loss_trains_the_controller_through_the_fused_chain():
     for a, p in zip(fused_grads, ctrl.parameters()):
         assert torch.allclose(a, p.grad, rtol=1e-6, atol=1e-9)
     assert not any(isinstance(m, nn.Parameter) for m in loss.generator.parameters())
+
+
+def test_float32_boxes_take_the_fused_pass_in_float64_rounded_outward():
+    """float32 boxes: the fused pass runs in float64 (its larger terms would widen float32
+    rounding budgets) and comes back rounded outward: inside the float32 generic bound, and
+    around the float64 one."""
+    gen, ctrl = additive_pair(seed=8, scene=(32, 32), control=(32, 16, 8), dtype=torch.float32)
+    fused = perception_module(gen, ctrl, 1.0)
+    lower, upper = _boxes(16, 1.0, 0.02)
+    lo32 = tuple(t.float() for t in lower)
+    hi32 = tuple(t.float() for t in upper)
+    with torch.no_grad():
+        lo, hi, _, _ = bound_composition(fused, lo32, hi32, "crown")
+        assert lo.dtype == hi.dtype == torch.float32
+        g_lo, g_hi = compute_bounds(fused.plain, lo32, hi32, method="crown")
+        assert (lo >= g_lo).all() and (hi <= g_hi).all()
+        w_lo, w_hi, _, _ = bound_composition(
+            fused, tuple(t.double() for t in lo32), tuple(t.double() for t in hi32), "crown"
+        )
+        assert (lo.double() <= w_lo).all() and (hi.double() >= w_hi).all()
+        z, s = _samples(lo32, hi32, 300)
+        real = PerceptionController(copy.deepcopy(gen).double(), copy.deepcopy(ctrl).double())
+        out = real(z.flatten(0, 1).double(), s.flatten(0, 1).double()).view(300, 16, 1)
+    assert ((out >= lo) & (out <= hi)).all()  # the float32 weights, evaluated in float64
