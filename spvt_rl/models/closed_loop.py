@@ -172,6 +172,8 @@ class FusedPerceptionController(nn.Module):
         then fail `holds`): p_i + C_i >= |l_bi| > 0 keeps the pixel neurons visibly stable
         and the offsets small (tight rounding budgets)."""
         low = image_lower.detach().flatten(1).to(torch.float64)
+        if low.shape[0] == 0:
+            return
         low = torch.where(torch.isfinite(low), low, torch.zeros_like(low))
         need = (-2.0 * low).amax(dim=0).clamp(MIN_PIXEL_OFFSET, MAX_PIXEL_OFFSET)
         offset = powers_of_two_at_least(need)
