@@ -18,16 +18,17 @@ Exactness: every fused weight and bias is a copy of an original one, its negatio
 an identity entry or a power of two, and every compensation is a separate term (W u and
 -W v, W1 r and -W1 t pair up entry by entry), so no construction step rounds and in real
 arithmetic the fused chain equals controller(generator(z, condition)) exactly wherever both
-ReLU preconditions hold: z >= -C and p >= -C_p over the box. The first holds on the task's
+ReLU preconditions hold: z >= -C and p_i >= -C_i over the box. The first holds on the task's
 latent box by the choice of C; the second must be checked per box (`FusedPerceptionController
 .holds` on a sound lower bound of the generator's image, e.g. IBP's; `spvt_rl.verify.fusion`
 does it, and bounds failing rows with the plain composition). CROWN treats the stable carried
 neurons exactly, so the fused bound is the generic-pass bound up to rounding, from the fast
 pass. The offsets C_i are a buffer that `fit_pixel_offsets` sets per batch from that lower
-bound (about twice the most negative pixel, at least 1/4): large offsets would only cost
-rounding budget (in float32, C_i |W1| terms of a 64 offset widen bounds by ~0.05). The weights are assembled in `forward` from the live parameters with differentiable
-ops, so the bound engine (which re-reads the traced module's values on every call) sees
-training updates and gradients reach the controller's parameters.
+bound (about twice the most negative pixel, at least 1/4): larger offsets only cost rounding
+budget (the C_i |W1| terms; `spvt_rl.verify.fusion` runs float32 boxes in float64 for that
+reason). The weights are assembled in `forward` from the live parameters with
+differentiable ops, so the bound engine (which re-reads the traced module's values on every
+call) sees training updates and gradients reach the controller's parameters.
 """
 
 from __future__ import annotations

@@ -101,8 +101,8 @@ def bound_composition(
 ) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
     """(lb, ub, row_lb, row_ub) of `module` over the boxes (row bounds None without `rows`).
 
-    A `FusedPerceptionController` (with a method in FUSED_METHODS) first fits its pixel offsets to the batch's IBP image
-    bound, then bounds the boxes where its precondition holds and hands the others (non-finite
+    A `FusedPerceptionController` (with a method in FUSED_METHODS) first fits its pixel
+    offsets to the batch's IBP image bound, then bounds the boxes where its precondition holds and hands the others (non-finite
     or huge image bounds, or a latent box beyond [-C, C]) to its plain composition (float32
     boxes: the fused pass runs in float64, see `_bound_fused`); any other module is bounded
     as it is."""
