@@ -102,10 +102,10 @@ def bound_composition(
     """(lb, ub, row_lb, row_ub) of `module` over the boxes (row bounds None without `rows`).
 
     A `FusedPerceptionController` (with a method in FUSED_METHODS) first fits its pixel
-    offsets to the batch's IBP image bound, then bounds the boxes where its precondition holds and hands the others (non-finite
-    or huge image bounds, or a latent box beyond [-C, C]) to its plain composition (float32
-    boxes: the fused pass runs in float64, see `_bound_fused`); any other module is bounded
-    as it is."""
+    offsets to the batch's IBP image bound, then bounds the boxes where its precondition
+    holds and hands the others (non-finite or huge image bounds, or a latent box beyond
+    [-C, C]) to its plain composition (float32 boxes: the fused pass runs in float64, see
+    `_bound_fused`); any other module is bounded as it is."""
     lower, upper = tuple(lower), tuple(upper)
     if not isinstance(module, FusedPerceptionController):
         return _bound(module, lower, upper, method, rows, options)
