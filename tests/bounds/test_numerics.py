@@ -253,3 +253,22 @@ def test_a_module_more_precise_than_the_boxes_is_refused():
     lo = torch.zeros(1, 2)
     with pytest.raises(UnsupportedOperationError, match="round its weights"):
         compute_bounds(net, lo, lo + 1, "crown")
+
+
+@pytest.mark.parametrize("method", ALL)
+def test_conv_transpose_with_output_padding_past_the_stride(method):
+    """output_padding >= stride (allowed with a larger dilation) used to crash the backward
+    step (found by tools/fuzz_soundness.py). The reference is a float64 forward, so the
+    check allows 1e-12 for its own rounding."""
+    gen = torch.Generator().manual_seed(4)
+    net = nn.Sequential(
+        nn.ConvTranspose2d(2, 3, 3, stride=1, dilation=2, output_padding=1), nn.ReLU(),
+        nn.Flatten(), nn.Linear(3 * 8 * 8, 4),
+    ).double()  # fmt: skip
+    x = torch.randn(1, 2, 3, 3, generator=gen, dtype=torch.float64)
+    lo, hi = x - 0.1, x + 0.1
+    lb, ub = compute_bounds(net, lo, hi, method)
+    u = torch.rand(500, 2, 3, 3, generator=gen, dtype=torch.float64)
+    with torch.no_grad():
+        y = net(lo + u * (hi - lo))
+    assert bool((y >= lb - 1e-12).all() and (y <= ub + 1e-12).all())

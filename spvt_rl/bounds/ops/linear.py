@@ -211,7 +211,10 @@ class ConvTranspose2dOp(AffineOp):
             self.padding,
             self.dilation,
             self.groups,
-        ).reshape(*lead, *self.in_shape)
+        )
+        # with output_padding >= stride (allowed when the dilation is larger) the correlation
+        # also covers positions past the input: they are no inputs, drop them
+        A_in = A_in[..., : self.in_shape[1], : self.in_shape[2]].reshape(*lead, *self.in_shape)
         bias = None if self.bias is None else A.sum((-1, -2)).matmul(self.bias)
         return [A_in], bias
 
