@@ -45,8 +45,9 @@ _OPTION_NAME = re.compile(r"[A-Za-z0-9_]+")
 
 _OVERRIDES = OverridesParser.create()
 
-#: top-level values a sibling config takes from the run that composes it
-SIBLING_KEYS = ("seed", "home", "device")
+#: top-level values a sibling config takes from the run that composes it (the generator too:
+#: a transfer source must have the architecture the fine-tuned model keeps)
+SIBLING_KEYS = ("seed", "home", "device", "generator")
 
 
 def compose_with(
