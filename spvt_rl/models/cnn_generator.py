@@ -14,6 +14,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from spvt_rl.models.generator import condition_scale_tensor
+
 
 class ResidualBlock(nn.Module):
     """x + Conv(ReLU(BN(Conv(ReLU(BN(x)))))): a pre-activation block at constant width."""
@@ -89,16 +91,9 @@ class CNNGenerator(nn.Module):
         layers += [nn.ConvTranspose2d(channels, channels_out, 4, stride=2, padding=1), nn.Tanh()]
         self.upsample = nn.Sequential(*layers)
 
-        scale = (
-            torch.ones(self.condition_dim)
-            if condition_scale is None
-            else torch.tensor([float(x) for x in condition_scale])
+        self.register_buffer(
+            "condition_scale", condition_scale_tensor(condition_scale, condition_dim)
         )
-        if scale.shape != (self.condition_dim,):
-            raise ValueError(
-                f"condition_scale has {scale.numel()} entries, expected {self.condition_dim}"
-            )
-        self.register_buffer("condition_scale", scale)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:

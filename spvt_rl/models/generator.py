@@ -8,6 +8,14 @@ import torch
 from torch import Tensor, nn
 
 
+def condition_scale_tensor(scale: Sequence[float] | None, condition_dim: int) -> Tensor:
+    """The per-feature condition factor as a tensor (ones when None), checked for its length."""
+    out = torch.ones(condition_dim) if scale is None else torch.tensor([float(x) for x in scale])
+    if out.shape != (condition_dim,):
+        raise ValueError(f"condition_scale has {out.numel()} entries, expected {condition_dim}")
+    return out
+
+
 class MLPGenerator(nn.Module):
     """MLP cGAN generator: cat(z, condition * condition_scale) -> ReLU MLP -> Tanh -> image.
 
@@ -38,16 +46,9 @@ class MLPGenerator(nn.Module):
             width = int(h)
         layers += [nn.Linear(width, out_dim), nn.Tanh()]
         self.model = nn.Sequential(*layers)
-        scale = (
-            torch.ones(self.condition_dim)
-            if condition_scale is None
-            else torch.tensor([float(x) for x in condition_scale])
+        self.register_buffer(
+            "condition_scale", condition_scale_tensor(condition_scale, condition_dim)
         )
-        if scale.shape != (self.condition_dim,):
-            raise ValueError(
-                f"condition_scale has {scale.numel()} entries, expected {self.condition_dim}"
-            )
-        self.register_buffer("condition_scale", scale)
 
     def forward(self, z: Tensor, condition: Tensor) -> Tensor:
         x = torch.cat([z, condition * self.condition_scale], dim=1)
@@ -100,16 +101,9 @@ class AdditiveLatentGenerator(nn.Module):
             layers.append(nn.Tanh())
         self.scene = nn.Sequential(*layers)
         self.latent = nn.Linear(self.latent_dim, out_dim, bias=False)
-        scale = (
-            torch.ones(self.condition_dim)
-            if condition_scale is None
-            else torch.tensor([float(x) for x in condition_scale])
+        self.register_buffer(
+            "condition_scale", condition_scale_tensor(condition_scale, condition_dim)
         )
-        if scale.shape != (self.condition_dim,):
-            raise ValueError(
-                f"condition_scale has {scale.numel()} entries, expected {self.condition_dim}"
-            )
-        self.register_buffer("condition_scale", scale)
 
     def forward(self, z: Tensor, condition: Tensor) -> Tensor:
         image = self.scene(condition * self.condition_scale) + self.latent(z)

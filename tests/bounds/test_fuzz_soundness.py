@@ -26,12 +26,7 @@ def _load_tool():
 fz = _load_tool()
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_seeded_fuzz_run_finds_no_violation(tmp_path):
