@@ -169,6 +169,8 @@ pretrain:
   finetune_from: ${oc.select:task.generator_finetune_from,null}   # minicity: start from lane's anchor
   project_latent: false    # generator=additive only: imitation with the first layer kept orthogonal
                            # to the generator's latent directions (a latent-invariant controller)
+  latent_width_weight: 0.0 # generator=additive only: imitation MSE + this x the first layer's
+                           # pre-activation width over the latent box (soft invariance; 0: off)
   rollout_episodes: 20     # closed-loop summary on the true camera
   rollout_steps: 200
   threads: null            # torch CPU threads while this stage trains (null: torch's default)

@@ -32,7 +32,7 @@ from spvt_rl.data import dataset as ds
 from spvt_rl.fit_generator import ensure_generator, generator_stage, torch_threads
 from spvt_rl.loggers import close_logger, make_logger
 from spvt_rl.models.checkpoint import build_module, load_module, save_checkpoint
-from spvt_rl.models.nuisance import LatentProjection
+from spvt_rl.models.nuisance import LatentProjection, LatentWidthPenalty
 from spvt_rl.runtime import make_generator, resolve_device, seed_everything
 from spvt_rl.stages import Stage, make_stage
 from spvt_rl.tasks import make_task
@@ -117,6 +117,9 @@ def anchor_stage(cfg: DictConfig) -> Stage:
         parts.append(anchor_stage(source).key if source is not None else None)
         if pre.get("project_latent"):
             parts.append({"project_latent": generator_stage(cfg).key})
+        if float(pre.get("latent_width_weight") or 0.0) > 0:
+            parts.append({"latent_width_weight": float(pre["latent_width_weight"]),
+                          "generator": generator_stage(cfg).key})
     else:
         parts.append(pre["ppo"])
         if pre["ppo"]["obs"] == "generator":
@@ -206,7 +209,10 @@ def _train_imitation(cfg, task, controller, rng, logger, resume, device):
     val, tr = perm[:n_val], perm[n_val:]
     projection = _latent_projection(cfg, controller)
     after_step = projection.project_ if projection is not None else None
-    trainer = ImitationTrainer(controller, settings, rng, logger=logger, after_step=after_step)
+    penalty = _latent_width_penalty(cfg, task)
+    trainer = ImitationTrainer(
+        controller, settings, rng, logger=logger, after_step=after_step, penalty=penalty
+    )
     images = images.float().to(device)
     targets = targets.float().to(device)
     history = trainer.fit(
@@ -220,6 +226,7 @@ def _train_imitation(cfg, task, controller, rng, logger, resume, device):
     extra = {
         "finetuned_from": cfg.pretrain.get("finetune_from"),
         "latent_leakage": projection.leakage(controller) if projection is not None else None,
+        "latent_width": float(penalty.width(controller).detach()) if penalty is not None else None,
         "n_pairs": n,
         "n_val": int(n_val),
         "dataset_key": ds.dataset_key(data_cfg),
@@ -238,6 +245,21 @@ def _latent_projection(cfg: DictConfig, controller: nn.Module) -> LatentProjecti
     projection.project_(controller)
     print("[spvt-rl] anchor: first layer kept orthogonal to the generator's latent directions")
     return projection
+
+
+def _latent_width_penalty(cfg: DictConfig, task: Task) -> LatentWidthPenalty | None:
+    """`pretrain.latent_width_weight` > 0: the soft latent invariance of the cached generator."""
+    weight = float(cfg.pretrain.get("latent_width_weight") or 0.0)
+    if weight == 0:
+        return None
+    if cfg.pretrain.get("project_latent"):
+        raise ValueError(
+            "pretrain.latent_width_weight and pretrain.project_latent=true do not combine: the "
+            "projection already makes the latent width zero"
+        )
+    penalty = LatentWidthPenalty(ensure_generator(cfg), task.latent_bound, weight)
+    print(f"[spvt-rl] anchor: imitation + {weight:g} x the first layer's latent width")
+    return penalty
 
 
 def _train_ppo(cfg, task, controller, rng, logger, resume, device):

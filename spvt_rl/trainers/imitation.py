@@ -52,11 +52,14 @@ class ImitationTrainer:
         rng: torch.Generator,
         logger: Any | None = None,
         after_step: Callable[[nn.Module], Any] | None = None,
+        penalty: Callable[[nn.Module], Tensor] | None = None,
     ) -> None:
         """`after_step(controller)` runs after every optimiser step (projected gradient, e.g.
-        `LatentProjection.project_`)."""
+        `LatentProjection.project_`); `penalty(controller)`, a scalar added to each batch's
+        MSE (e.g. `LatentWidthPenalty`)."""
         self.controller = controller
         self.after_step = after_step
+        self.penalty = penalty
         self.settings = settings
         self.rng = rng
         self.logger = logger
@@ -139,13 +142,14 @@ class ImitationTrainer:
                 idx = order[b * s.batch_size : (b + 1) * s.batch_size]
                 if idx.numel() < 2 and n > 1:
                     continue
-                loss = F.mse_loss(self.controller(images[idx]), targets[idx])
+                mse = F.mse_loss(self.controller(images[idx]), targets[idx])
+                loss = mse if self.penalty is None else mse + self.penalty(self.controller)
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 self.opt.step()
                 if self.after_step is not None:
                     self.after_step(self.controller)
-                total += float(loss.detach()) * idx.numel()
+                total += float(mse.detach()) * idx.numel()
                 count += idx.numel()
             self.epoch += 1
             record = {"epoch": self.epoch, "train_mse": total / max(1, count)}

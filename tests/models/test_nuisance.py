@@ -10,7 +10,8 @@ from spvt_rl.bounds import compute_bounds
 from spvt_rl.models.closed_loop import PerceptionController
 from spvt_rl.models.controller import MLPController
 from spvt_rl.models.generator import AdditiveLatentGenerator, MLPGenerator
-from spvt_rl.models.nuisance import LatentProjection
+from spvt_rl.models.nuisance import LatentProjection, LatentWidthPenalty, first_linear
+from spvt_rl.trainers.imitation import ImitationSettings, ImitationTrainer
 from spvt_rl.trainers.curriculum import Curriculum
 from spvt_rl.trainers.supervised import AdaptiveSettings, SupervisedSettings, SupervisedSPVT
 from tests.objectives.tiny_task import TinyLaneTask
@@ -102,3 +103,43 @@ def test_spvt_with_project_latent_keeps_the_controller_invariant(tmp_path):
     assert projection.leakage(anchor) > 1e-2
     assert projection.leakage(trained) < 1e-5
     assert not torch.equal(trained.network[0].weight, anchor.network[0].weight)
+
+
+def test_latent_width_is_the_exact_first_layer_range_over_the_latent_box():
+    gen, ctrl = _models()
+    penalty = LatentWidthPenalty(gen, latent_bound=1.0, weight=1.0)
+    s = torch.randn(1, 2)
+    corners = torch.cartesian_prod(*[torch.tensor([-1.0, 1.0])] * 3)  # every vertex of the box
+    with torch.no_grad():
+        pre = first_linear(ctrl)(gen(corners, s.expand(8, 2)).flatten(1))
+    sampled = (pre.max(0).values - pre.min(0).values).mean()
+    assert float(penalty.width(ctrl).detach()) == pytest.approx(float(sampled), rel=1e-4)
+    LatentProjection(gen).project_(ctrl)
+    assert float(penalty.width(ctrl).detach()) < 1e-5
+
+
+def test_imitation_with_the_width_penalty_trades_width_for_mse():
+    gen, _ = _models()
+    torch.manual_seed(1)
+    images = torch.rand(256, 1, 4, 4) * 2 - 1
+    targets = torch.tanh(images.flatten(1) @ torch.randn(16, 1))
+    widths = []
+    for weight in (0.0, 0.1):
+        torch.manual_seed(2)
+        ctrl = MLPController((1, 4, 4), 1, hidden=(16, 8))
+        penalty = LatentWidthPenalty(gen, 1.0, weight) if weight else None
+        trainer = ImitationTrainer(
+            ctrl, ImitationSettings(epochs=30, batch_size=64, lr=3e-3, val_fraction=0.0),
+            torch.Generator().manual_seed(0), penalty=penalty,
+        )  # fmt: skip
+        trainer.fit(images, targets, progress=False)
+        widths.append(float(LatentWidthPenalty(gen, 1.0, 1.0).width(ctrl).detach()))
+    assert widths[1] < 0.5 * widths[0]
+
+
+def test_latent_width_penalty_refuses_a_negative_weight_and_a_plain_generator():
+    gen, _ = _models()
+    with pytest.raises(ValueError, match=">= 0"):
+        LatentWidthPenalty(gen, 1.0, -1.0)
+    with pytest.raises(ValueError, match="additive generator"):
+        LatentWidthPenalty(MLPGenerator(3, 2, (1, 4, 4), hidden=(8,)), 1.0, 1.0)
