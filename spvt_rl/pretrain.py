@@ -118,8 +118,12 @@ def anchor_stage(cfg: DictConfig) -> Stage:
         if pre.get("project_latent"):
             parts.append({"project_latent": generator_stage(cfg).key})
         if float(pre.get("latent_width_weight") or 0.0) > 0:
-            parts.append({"latent_width_weight": float(pre["latent_width_weight"]),
-                          "generator": generator_stage(cfg).key})
+            parts.append(
+                {
+                    "latent_width_weight": float(pre["latent_width_weight"]),
+                    "generator": generator_stage(cfg).key,
+                }
+            )
     else:
         parts.append(pre["ppo"])
         if pre["ppo"]["obs"] == "generator":

@@ -11,8 +11,8 @@ from spvt_rl.models.closed_loop import PerceptionController
 from spvt_rl.models.controller import MLPController
 from spvt_rl.models.generator import AdditiveLatentGenerator, MLPGenerator
 from spvt_rl.models.nuisance import LatentProjection, LatentWidthPenalty, first_linear
-from spvt_rl.trainers.imitation import ImitationSettings, ImitationTrainer
 from spvt_rl.trainers.curriculum import Curriculum
+from spvt_rl.trainers.imitation import ImitationSettings, ImitationTrainer
 from spvt_rl.trainers.supervised import AdaptiveSettings, SupervisedSettings, SupervisedSPVT
 from tests.objectives.tiny_task import TinyLaneTask
 
