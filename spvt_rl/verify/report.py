@@ -8,7 +8,7 @@
   columns are the same for every controller: `spvt_rl.verify.vacuity`; NaN when not computed);
 * `spv_curve.png`: the Hoeffding lower bound (Theorem 2) against K per controller, the
   falsification upper bound 1 - falsified dotted, the dynamics-only lower bound dashed black;
-* `summary.md`: settings, timings, the table at K = 5, 10, 15, 20, 50 (those <= K) and whether
+* `summary.md`: settings, timings, the table at K = 5, 10, 15, 20, 30, 50, 100 (those <= K) and K and whether
   each certificate rises above the dynamics-only line (with CROWN vs sampled action widths);
 * `spv_summary.json`: the same verdicts and widths, machine-readable (`spv_summary`).
 """
@@ -32,7 +32,12 @@ CURVE_COLUMNS = (
     "controller", "k", "verified_fraction", "hoeffding_lb", "clopper_pearson_lb",
     "falsified_fraction", "dynamics_only_fraction", "dynamics_only_hoeffding_lb",
 )  # fmt: skip
-TABLE_KS = (5, 10, 15, 20, 50)
+TABLE_KS = (5, 10, 15, 20, 30, 50, 100)
+
+
+def table_ks(k_max: int) -> list[int]:
+    """The horizons a table shows: the usual ones up to `k_max`, and `k_max` itself."""
+    return sorted({*(k for k in TABLE_KS if k <= k_max), int(k_max)})
 SUMMARY_JSON = "spv_summary.json"
 VACUITY_RULE = (
     f"Rule: a certificate is vacuous when verified - dynamics-only <= {VACUOUS_TOLERANCE:g} "
@@ -159,7 +164,7 @@ def write_summary(
     verdicts: Mapping[str, Any] | None = None,
 ) -> None:
     """summary.md; `verdicts` (`spv_summary`) adds the dynamics-only section."""
-    ks = [k for k in TABLE_KS if k <= k_max] or [k_max]
+    ks = table_ks(k_max)
     lines = ["# Semi-probabilistic verification", "", "## Settings", ""]
     lines += [f"- {key}: {value}" for key, value in settings.items()]
     lines += ["", "## Timings (seconds: wall clock, and CPU time of this process)", ""]
@@ -235,12 +240,12 @@ def spv_summary(results: Mapping[str, ControllerSPV], k_max: int, delta: float) 
 
 def vacuity_fields(r: ControllerSPV, k_max: int, delta: float) -> dict[str, Any]:
     """Flat JSON fields for one controller (train's results.json): dynamics-only fraction and
-    Hoeffding bound at K = 5, 10, 15, 20, 50 and k_max, the vacuity verdict, the widths."""
+    Hoeffding bound at K = 5, 10, 15, 20, 30, 50, 100 (up to k_max) and k_max, the vacuity verdict, the widths."""
     out: dict[str, Any] = {}
     verdict = r.vacuity(k_max)
     if verdict is not None:
         table = r.curve(k_max, delta)
-        for k in sorted({*(k for k in TABLE_KS if k <= k_max), k_max}):
+        for k in table_ks(k_max):
             out[f"dynamics_only_K{k}"] = float(table["dynamics_only_fraction"][k])
             out[f"dynamics_only_hoeffding_lb_K{k}"] = float(table["dynamics_only_hoeffding_lb"][k])
         out.update(verdict.as_dict())
@@ -257,7 +262,7 @@ def informativeness_lines(verdicts: Mapping[str, Any], level: int = 2) -> list[s
     if dyn is None:
         return [*lines, "_The dynamics-only curve was not computed in this run._", ""]
     k_max = int(verdicts["k_max"])
-    ks = [k for k in TABLE_KS if k <= k_max] or [k_max]
+    ks = table_ks(k_max)
     frac = ", ".join(f"K={k}: {dyn['verified_fraction'][k]:.3f}" for k in ks)
     lines += [
         "Dynamics-only line: the fraction of the same initial states verified when every step "
