@@ -1,9 +1,11 @@
-"""Process-wide helpers: seeding, devices, dtype names."""
+"""Process-wide helpers: seeding, devices, dtype names, torch's thread count."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import random
+from collections.abc import Iterator
 
 import numpy as np
 import torch
@@ -46,3 +48,18 @@ def resolve_dtype(name: str) -> torch.dtype:
         return _DTYPES[name]
     except KeyError:
         raise ValueError(f"unknown dtype {name!r}; choose one of {sorted(_DTYPES)}") from None
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """Run a block with `torch.set_num_threads(n)` (no change for None); restores afterwards.
+
+    On a small, shared CPU one thread is often faster than two for these small networks.
+    """
+    previous = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)

@@ -1,0 +1,244 @@
+"""Semi-probabilistic verification of controllers on a set of initial states (`run_spv`).
+
+Steps per controller: K-step reachability of every initial state (chunks, tqdm), the
+dynamics-only reach and action widths beside it, falsification of every state, the soundness
+cross-check, then the report files (`spvt_rl.verify.report`).
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from tqdm.auto import tqdm
+
+from spvt_rl.runtime import resolve_dtype
+from spvt_rl.tasks.base import Task
+from spvt_rl.verify.falsify import SoundnessError, check_disjoint, falsify
+from spvt_rl.verify.reach import normalise_method, reach
+from spvt_rl.verify.report import ControllerSPV, write_spv_report
+from spvt_rl.verify.split import DEFAULT_MAX_PIECES
+from spvt_rl.verify.vacuity import action_widths, dynamics_only_steps
+
+
+def _prepare(module: nn.Module, dtype: torch.dtype, device: torch.device) -> nn.Module:
+    return copy.deepcopy(module).to(device=device, dtype=dtype).eval().requires_grad_(False)
+
+
+def _chunks(n: int, size: int) -> list[slice]:
+    size = max(int(size), 1)
+    return [slice(i, min(i + size, n)) for i in range(0, n, size)]
+
+
+def verify_controller(
+    generator: nn.Module,
+    controller: nn.Module,
+    task: Task,
+    states: Tensor,
+    K: int,
+    method: str,
+    *,
+    image_eps: float = 0.0,
+    chunk_size: int = 500,
+    bound_options: Mapping[str, Any] | None = None,
+    progress: bool = True,
+    desc: str = "reach",
+    coupled: bool = True,
+    reach_options: Mapping[str, Any] | None = None,
+) -> np.ndarray:
+    """Verified-step counts [N] for point initial states (models already in dtype/device);
+    `reach_options` go to `reach` (split_widths, max_pieces)."""
+    chunks = _chunks(states.shape[0], chunk_size)
+    steps = []
+    with tqdm(total=len(chunks) * K, desc=desc, unit="step", disable=not progress) as bar:
+        for i, sl in enumerate(chunks):
+            bar.set_postfix(chunk=f"{i + 1}/{len(chunks)}")
+            s = states[sl]
+            result = reach(
+                generator, controller, task, s, s, K, method, image_eps, coupled=coupled,
+                on_step=lambda _k: bar.update(1), **dict(reach_options or {}),
+                **dict(bound_options or {}),
+            )  # fmt: skip
+            steps.append(result.verified_steps.cpu())
+    return torch.cat(steps).numpy()
+
+
+def falsify_controller(
+    generator: nn.Module,
+    controller: nn.Module,
+    task: Task,
+    states: Tensor,
+    K: int,
+    *,
+    chunk_size: int = 500,
+    seed: int = 0,
+    progress: bool = True,
+    desc: str = "falsify",
+    **options: Any,
+) -> np.ndarray:
+    """First unsafe step per state [N] (-1: no unsafe trajectory found)."""
+    out = []
+    for i, sl in enumerate(
+        tqdm(_chunks(states.shape[0], chunk_size), desc=desc, disable=not progress)
+    ):
+        res = falsify(generator, controller, task, states[sl], K, seed=seed + i, **options)
+        out.append(res.first_unsafe.cpu())
+    return torch.cat(out).numpy()
+
+
+def run_spv(
+    generator: nn.Module,
+    controllers: Mapping[str, nn.Module],
+    task: Task,
+    states: Tensor,
+    K: int,
+    method: str = "crown",
+    out_dir: str | Path | None = None,
+    *,
+    delta: float = 0.05,
+    image_eps: float = 0.0,
+    dtype: torch.dtype = torch.float64,
+    device: str | torch.device = "cpu",
+    chunk_size: int = 500,
+    bound_options: Mapping[str, Any] | None = None,
+    falsify_options: Mapping[str, Any] | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    settings: Mapping[str, Any] | None = None,
+    coupled: bool = True,
+    reach_options: Mapping[str, Any] | None = None,
+) -> dict[str, ControllerSPV]:
+    """SPV of every controller on the same SI initial states [N, state_dim]; writes
+    spv_steps.csv, spv_curve.csv, spv_curve.png, summary.md and spv_summary.json into `out_dir`
+    (when given). Beside each controller's counts: the run's dynamics-only counts (any action,
+    `spvt_rl.verify.vacuity`) and the CROWN / sampled action widths at the states.
+
+    `reach_options` go to `reach` (split_widths, max_pieces). `falsify_options=None` uses the
+    defaults; `{"enabled": False}` skips falsification. Raises
+    `SoundnessError` (after writing the files) if a verified state is falsified.
+    """
+    if not controllers:
+        raise ValueError("run_spv needs at least one controller")
+    if states.ndim != 2 or states.shape[1] != task.state_dim:
+        raise ValueError(f"states must be [N, {task.state_dim}], got {tuple(states.shape)}")
+    method = normalise_method(method)
+    device = torch.device(device)
+    states = states.to(device=device, dtype=dtype)
+    fopts = dict(falsify_options or {})
+    do_falsify = bool(fopts.pop("enabled", True))
+    search_dtype = fopts.pop("search_dtype", "float32")
+    falsify_chunk = int(fopts.pop("chunk_size", None) or chunk_size)
+    if isinstance(search_dtype, str):
+        search_dtype = resolve_dtype(search_dtype)
+    gen = _prepare(generator, dtype, device)
+    t_dyn = time.perf_counter()
+    dyn_steps = dynamics_only_steps(task, states, K, reach_options)
+    t_dyn = time.perf_counter() - t_dyn
+    results: dict[str, ControllerSPV] = {}
+    errors: list[str] = []
+    for name, controller in controllers.items():
+        ctrl = _prepare(controller, dtype, device)
+        t0, c0 = time.perf_counter(), time.process_time()
+        steps = verify_controller(
+            gen, ctrl, task, states, K, method, image_eps=image_eps, chunk_size=chunk_size,
+            bound_options=bound_options, progress=progress, desc=f"reach {name}",
+            coupled=coupled, reach_options=reach_options,
+        )  # fmt: skip
+        seconds = {"reach": time.perf_counter() - t0, "reach CPU": time.process_time() - c0}
+        t0 = time.perf_counter()
+        widths = action_widths(
+            gen, ctrl, task, states, method, image_eps=image_eps, chunk_size=chunk_size,
+            bound_options=bound_options, seed=seed,
+        )  # fmt: skip
+        seconds["action widths"] = time.perf_counter() - t0
+        first_unsafe = None
+        if do_falsify:
+            t1, c1 = time.perf_counter(), time.process_time()
+            first_unsafe = falsify_controller(
+                gen, ctrl, task, states, K, chunk_size=falsify_chunk, seed=seed, progress=progress,
+                desc=f"falsify {name}", search_dtype=search_dtype, **fopts,
+            )  # fmt: skip
+            seconds["falsify"] = time.perf_counter() - t1
+            seconds["falsify CPU"] = time.process_time() - c1
+            errors += _soundness_errors(name, steps, dyn_steps, first_unsafe)
+        results[name] = ControllerSPV(steps, first_unsafe, seconds, dyn_steps, widths)
+    if out_dir is not None:
+        info = {
+            "task": task.name,
+            "N (initial states)": states.shape[0],
+            "K (horizon)": K,
+            "bound method": method,
+            "delta": delta,
+            "image_eps (L-inf)": image_eps,
+            "step bounds": "coupled" if coupled and task.step_coupling() else "interval",
+            "state splitting": describe_split(reach_options),
+            "dynamics-only reach": f"any action in [-1, 1], interval step, {t_dyn:.2f} s",
+            "dtype": str(dtype).replace("torch.", ""),
+            "device": str(device),
+            "latent box": f"[-{task.latent_bound}, {task.latent_bound}]^{task.latent_dim}",
+            **dict(settings or {}),
+        }
+        if errors:
+            info["SOUNDNESS BUG"] = " | ".join(errors)
+        write_spv_report(
+            out_dir, results, K, delta, info,
+            title=f"{task.name}: SPV lower bound ({method}, N={states.shape[0]}, delta={delta})",
+        )  # fmt: skip
+    if errors:
+        raise SoundnessError("\n".join(errors))
+    return results
+
+
+def _soundness_errors(
+    name: str, steps: np.ndarray, dyn_steps: np.ndarray, first_unsafe: np.ndarray
+) -> list[str]:
+    """Witnesses against the controller's counts and against the dynamics-only counts (a
+    state verified under any action cannot have an unsafe trajectory under this one)."""
+    errors = []
+    witnesses = torch.from_numpy(first_unsafe)
+    for counts, label in ((steps, name), (dyn_steps, f"the dynamics-only reach ({name})")):
+        try:
+            check_disjoint(torch.from_numpy(counts), witnesses, label)
+        except SoundnessError as err:
+            errors.append(str(err))
+    return errors
+
+
+def reach_options(vcfg: Any) -> dict[str, Any]:
+    """`reach` options from the verify config: state-box splitting (none by default)."""
+    widths = vcfg.get("split_widths")
+    if widths is None:
+        return {}
+    return {
+        "split_widths": [None if w is None else float(w) for w in widths],
+        "max_pieces": int(vcfg.get("max_pieces", DEFAULT_MAX_PIECES)),
+    }
+
+
+def describe_split(options: Mapping[str, Any] | None) -> str:
+    """One summary line for the state splitting that `reach_options` asks for."""
+    if not options or options.get("split_widths") is None:
+        return "none"
+    widths = ", ".join("-" if w is None else f"{w:g}" for w in options["split_widths"])
+    most = options.get("max_pieces", DEFAULT_MAX_PIECES)
+    return f"pieces at most ({widths}) wide, <= {most} per box and step"
+
+
+def result_line(r: ControllerSPV, K: int) -> str:
+    """Verified (dynamics-only) fractions at a few K and the vacuity verdict, for the console."""
+    ks = [k for k in (5, 10, 20, K) if k <= K]
+    dyn = r.dynamics_only_steps
+    parts = [
+        f"K={k}: {np.mean(r.verified_steps >= k):.3f}"
+        + ("" if dyn is None else f" ({np.mean(dyn >= k):.3f})")
+        for k in dict.fromkeys(ks)
+    ]
+    verdict = r.vacuity(K)
+    text = "verified fraction (dynamics-only) " + ", ".join(parts)
+    return text if verdict is None else f"{text}; {verdict.describe()}"

@@ -1,0 +1,90 @@
+"""The body of `python -m spvt_rl.verify`: SPV of one or more controllers of a task.
+
+Loads the generator, the anchor (when asked for) and the named controllers
+(`spvt_rl.artifacts.models`), draws or reads the initial states (`spvt_rl.verify.states`), runs
+`spvt_rl.verify.spv.run_spv` with the configured verifier and appends the wall time to
+`summary.md`.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig
+
+from spvt_rl import atomic
+from spvt_rl.artifacts.models import ANCHOR, load_controllers, load_models, resolve_image_eps
+from spvt_rl.config import to_container
+from spvt_rl.runtime import resolve_device, resolve_dtype
+from spvt_rl.tasks import make_task
+from spvt_rl.verify.report import ControllerSPV
+from spvt_rl.verify.spv import reach_options, result_line, run_spv
+from spvt_rl.verify.states import verification_states
+
+
+def run_verify(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
+    """SPV as `conf/config.yaml: verify` asks, under `verify.threads` torch threads."""
+    threads = cfg.verify.get("threads")
+    previous = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(int(threads))
+    try:
+        return _run(cfg, Path(out_dir))
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
+    vcfg = cfg.verify
+    t_start, c_start = time.perf_counter(), time.process_time()
+    task = make_task(cfg.task)
+    specs = list(vcfg.get("controllers") or [])
+    need_anchor = not specs or ANCHOR in [str(s).strip() for s in specs]
+    generator, anchor = load_models(cfg, task, need_anchor=need_anchor)
+    controllers = load_controllers(cfg, task, specs, anchor)
+    image_eps = resolve_image_eps(vcfg.get("image_eps", 0.0), task, generator)
+    states, source = verification_states(vcfg, task)
+
+    bounds_cfg = to_container(cfg.bounds) or {}
+    method = bounds_cfg.pop("method", "crown")
+    bounds_cfg.pop("kind", None)
+    K = int(vcfg.k_max)
+    results = run_spv(
+        generator,
+        controllers,
+        task,
+        states,
+        K,
+        method,
+        out_dir,
+        delta=float(vcfg.delta),
+        image_eps=image_eps,
+        dtype=resolve_dtype(str(vcfg.dtype)),
+        device=resolve_device(str(cfg.device)),
+        chunk_size=int(vcfg.chunk_size),
+        bound_options=bounds_cfg,
+        falsify_options=to_container(vcfg.get("falsify")) or {},
+        seed=int(vcfg.seed),
+        progress=bool(vcfg.get("progress", True)),
+        coupled=bool(vcfg.get("coupled_step", True)),
+        reach_options=reach_options(vcfg),
+        settings={
+            "initial states": source,
+            "controllers": ", ".join(controllers),
+            "bound options": bounds_cfg or "defaults",
+            "torch threads": torch.get_num_threads(),
+        },
+    )
+    total = time.perf_counter() - t_start
+    summary = Path(out_dir) / "summary.md"
+    atomic.write_text(
+        summary,
+        summary.read_text() + f"\nTotal wall time of the command: {total:.1f} s "
+        f"(process CPU time {time.process_time() - c_start:.1f} s; the machine may be shared)\n",
+    )
+    print(f"[spvt-rl] verify: wrote {out_dir} in {total:.1f} s")
+    for name, r in results.items():
+        print(f"[spvt-rl]   {name}: {result_line(r, K)}")
+    return results
