@@ -26,7 +26,7 @@ from spvt_rl.models.checkpoint import register_architecture, save_checkpoint
 from spvt_rl.models.controller import MLPController
 from spvt_rl.models.generator import MLPGenerator
 from spvt_rl.tasks import make_task
-from spvt_rl.verify.command import load_initial_states
+from spvt_rl.verify.states import load_initial_states
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

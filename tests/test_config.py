@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 from hydra.core.override_parser.overrides_parser import OverridesParser
 
+from spvt_rl.artifacts.anchor import anchor_stage
+from spvt_rl.artifacts.generator import generator_stage
 from spvt_rl.config import compose, compose_with, override_arg, sibling_config
-from spvt_rl.fit_generator import generator_stage
-from spvt_rl.pretrain import anchor_stage
 
 
 @pytest.fixture

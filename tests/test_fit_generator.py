@@ -7,7 +7,9 @@ import json
 import pytest
 import torch
 
-import spvt_rl.fit_generator as fg
+import spvt_rl.artifacts.generator as fg
+from spvt_rl import fit_generator, pretrain
+from spvt_rl.artifacts.anchor import ensure_anchor
 from spvt_rl.config import compose
 from spvt_rl.models.cnn_generator import CNNGenerator
 from spvt_rl.models.generator import MLPGenerator
@@ -21,7 +23,7 @@ def _cfg(home, *overrides: str):
 
 def test_lane_generator_stage_builds_once_and_is_reused(home, tmp_path, monkeypatch, capsys):
     cfg = _cfg(home, "task=lane")
-    path = fg.run(cfg, tmp_path / "run1")
+    path = fit_generator.run(cfg, tmp_path / "run1")
     for name in (fg.GENERATOR_FILE, fg.ENCODER_FILE, fg.HELDOUT_FILE, fg.PREVIEW_FILE):
         assert (path / name).is_file(), name
     metrics = json.loads((path / fg.METRICS_FILE).read_text())
@@ -33,7 +35,7 @@ def test_lane_generator_stage_builds_once_and_is_reused(home, tmp_path, monkeypa
         raise AssertionError("a cached generator was trained again")
 
     monkeypatch.setattr(fg, "_build_generator", no_training)
-    assert fg.run(cfg, tmp_path / "run2") == path
+    assert fit_generator.run(cfg, tmp_path / "run2") == path
     assert "reusing" in capsys.readouterr().out
 
     g = fg.ensure_generator(cfg)
@@ -52,7 +54,7 @@ def test_lane_generator_stage_builds_once_and_is_reused(home, tmp_path, monkeypa
 
 def test_drone_gets_the_cnn_generator(home, tmp_path):
     cfg = _cfg(home, "task=drone", "data.n=40", "gan.epochs=1")
-    fg.run(cfg, tmp_path)
+    fit_generator.run(cfg, tmp_path)
     g = fg.ensure_generator(cfg)
     assert isinstance(g, CNNGenerator)
     assert g(torch.zeros(2, 10), torch.zeros(2, 7)).shape == (2, 1, 64, 64)
@@ -62,7 +64,7 @@ def test_minicity_fine_tunes_the_lane_generator(home, tmp_path, capsys):
     lane = fg.generator_artifact(_cfg(home, "task=lane"))  # built by the first test
     capsys.readouterr()
     cfg = _cfg(home, "task=minicity", "data.n=40")
-    path = fg.run(cfg, tmp_path)
+    path = fit_generator.run(cfg, tmp_path)
     out = capsys.readouterr().out
     assert "fine-tuning from lane" in out
     metrics = json.loads((path / fg.METRICS_FILE).read_text())
@@ -72,12 +74,9 @@ def test_minicity_fine_tunes_the_lane_generator(home, tmp_path, capsys):
 
 
 def test_tasks_that_ship_models_are_not_trained(tmp_path, carla_reference_dir, capsys):
-    from spvt_rl.pretrain import ensure_anchor
-    from spvt_rl.pretrain import run as pretrain_run
-
     cfg = compose(["task=carla_ref", f"task.reference_dir={carla_reference_dir}"])
-    fg.run(cfg, tmp_path)
-    assert pretrain_run(cfg, tmp_path) is None
+    fit_generator.run(cfg, tmp_path)
+    assert pretrain.run(cfg, tmp_path) is None
     assert capsys.readouterr().out.count("ships its own") == 2
     assert isinstance(fg.ensure_generator(cfg), MLPGenerator)
     assert ensure_anchor(cfg)(torch.zeros(2, 1, 8, 16)).shape == (2, 1)

@@ -7,7 +7,8 @@ import csv
 import pytest
 
 from spvt_rl.config import compose
-from spvt_rl.pipeline import REPORT_FILE, STAGES, run
+from spvt_rl.pipeline import run
+from spvt_rl.reports.pipeline import REPORT_FILE, STAGES
 
 
 @pytest.mark.slow

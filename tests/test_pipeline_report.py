@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from spvt_rl.config import compose
-from spvt_rl.pipeline import REPORT_FILE, write_report
+from spvt_rl.reports.pipeline import REPORT_FILE, write_report
 from spvt_rl.tasks import make_task
 from spvt_rl.verify.report import ControllerSPV, write_spv_report
 

@@ -14,7 +14,8 @@ import torch
 
 from spvt_rl.config import compose
 from spvt_rl.models.checkpoint import load_module
-from spvt_rl.train import run, split_initial_states
+from spvt_rl.train import run
+from spvt_rl.verify.states import load_initial_states, split_initial_states
 from tests.conftest import REPO_ROOT
 
 pytestmark = pytest.mark.reference
@@ -41,7 +42,6 @@ def test_train_command_writes_the_comparison(carla_reference_dir, spvt_home, tmp
         assert (out / name).is_file(), name
     # spv_states.pt (task units) reloads through verify.initial_states to the states SPV used
     from spvt_rl.tasks import make_task
-    from spvt_rl.verify.command import load_initial_states
 
     cfg = _cfg(carla_reference_dir, "verify.n=16", "verify.k_max=5")
     task = make_task(cfg.task)

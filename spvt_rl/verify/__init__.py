@@ -1,8 +1,8 @@
 """Semi-probabilistic verification: closed-loop reachability, statistics, falsification, reports.
 
-Libraries use `reach` and `falsify` from here. `python -m spvt_rl.verify` (console script
-`spvt-verify`) is the entry point `spvt_rl.verify.command` (`run`, `run_spv`), which this layer
-never imports.
+Libraries use `reach` and `falsify` from here, and `spvt_rl.verify.spv.run_spv` for SPV of
+several controllers. `python -m spvt_rl.verify` (console script `spvt-verify`) is the entry
+point `spvt_rl.verify.command`, which this layer never imports.
 """
 
 from __future__ import annotations

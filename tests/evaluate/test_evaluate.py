@@ -8,10 +8,12 @@ import pytest
 import torch
 
 from spvt_rl.config import compose
-from spvt_rl.evaluate import evaluate_controllers, run, write_evaluation
+from spvt_rl.evaluate import run
 from spvt_rl.models.checkpoint import save_checkpoint
 from spvt_rl.models.controller import MLPController
+from spvt_rl.reports.evaluation import write_evaluation
 from spvt_rl.tasks import make_task
+from spvt_rl.tasks.rollout import evaluate_controllers
 
 
 class ConstantSteer(torch.nn.Module):

@@ -7,16 +7,22 @@ import json
 import pytest
 import torch
 
-import spvt_rl.pretrain as pre
+import spvt_rl.artifacts.anchor as pre
+from spvt_rl import pretrain
+from spvt_rl.artifacts.generator import ensure_generator
 from spvt_rl.config import compose
 from spvt_rl.models.controller import MLPController
+from spvt_rl.models.init import init_to_constant_output
+from spvt_rl.models.nuisance import LatentProjection
+from spvt_rl.tasks import make_task
+from spvt_rl.tasks.rollout import closed_loop_rollout
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_lane_anchor_is_built_once_with_a_rollout_summary(home, tmp_path, monkeypatch, capsys):
     cfg = compose(["task=lane", "preset=smoke", f"home={home}"])
-    path = pre.run(cfg, tmp_path / "run1")
+    path = pretrain.run(cfg, tmp_path / "run1")
     summary = json.loads((path / pre.ROLLOUT_FILE).read_text())
     assert summary["episodes"] == cfg.pretrain.rollout_episodes
     assert 0 <= summary["stayed_safe"] <= summary["episodes"]
@@ -26,7 +32,7 @@ def test_lane_anchor_is_built_once_with_a_rollout_summary(home, tmp_path, monkey
     assert (tmp_path / "run1" / pre.ROLLOUT_MD).is_file()
 
     monkeypatch.setattr(pre, "_build_anchor", lambda *a, **k: pytest.fail("retrained"))
-    assert pre.run(cfg, tmp_path / "run2") == path
+    assert pretrain.run(cfg, tmp_path / "run2") == path
     assert "reusing" in capsys.readouterr().out
     anchor = pre.ensure_anchor(cfg)
     assert isinstance(anchor, MLPController) and not anchor.training
@@ -37,8 +43,8 @@ def test_lane_anchor_is_built_once_with_a_rollout_summary(home, tmp_path, monkey
 
 def test_drone_anchor_trains_with_ppo(home, tmp_path):
     cfg = compose(["task=drone", "preset=smoke", f"home={home}"])
-    assert pre.anchor_method(cfg, pre.make_task(cfg.task)) == "ppo"
-    path = pre.run(cfg, tmp_path)
+    assert pre.anchor_method(cfg, make_task(cfg.task)) == "ppo"
+    path = pretrain.run(cfg, tmp_path)
     info = json.loads((path / "info.json").read_text())
     assert info["method"] == "ppo" and info["frames"] == cfg.pretrain.ppo.total_frames
     rows = (path / pre.HISTORY_FILE).read_text().splitlines()
@@ -49,13 +55,13 @@ def test_drone_anchor_trains_with_ppo(home, tmp_path):
 
 def test_closed_loop_rollout_of_the_expert_like_controller_stays_in_lane():
     """The rollout counts a perfect controller as safe and a reckless one as unsafe."""
-    task = pre.make_task({"name": "lane"})
+    task = make_task({"name": "lane"})
 
     class Hard(torch.nn.Module):
         def forward(self, image):
             return torch.ones(image.shape[0], 1)
 
-    rows = pre.closed_loop_rollout(task, Hard(), episodes=3, steps=60, seed=0)
+    rows = closed_loop_rollout(task, Hard(), episodes=3, steps=60, seed=0)
     assert all(not r["stayed_safe"] for r in rows)  # full lock steering leaves the lane
     assert all(r["length"] < 60 for r in rows)
 
@@ -77,7 +83,7 @@ def test_ppo_on_generator_observations(home, tmp_path):
             "pretrain.ppo.obs=generator",
         ]
     )
-    path = pre.run(cfg, tmp_path)
+    path = pretrain.run(cfg, tmp_path)
     info = json.loads((path / "info.json").read_text())
     assert info["method"] == "ppo" and info["frames"] == cfg.pretrain.ppo.total_frames
     camera = compose(["task=lane", "preset=smoke", f"home={home}", "pretrain.method=ppo"])
@@ -85,32 +91,29 @@ def test_ppo_on_generator_observations(home, tmp_path):
 
 
 def test_hover_initialisation_starts_ppo_at_the_hover_output():
-    task = pre.make_task({"name": "drone"})
+    task = make_task({"name": "drone"})
     target = pre.hover_output_of(task, torch.Generator().manual_seed(0))
     assert target.shape == (4,) and target.abs().max() < 1
     torch.manual_seed(0)
     ctrl = MLPController(task.image_shape, 4, hidden=(32, 16))
-    pre.init_to_constant_output(ctrl, target)
+    init_to_constant_output(ctrl, target)
     out = ctrl(torch.rand(16, *task.image_shape) * 2 - 1)
     assert torch.allclose(out, target.expand_as(out), atol=0.02)
 
 
 def test_latent_invariant_anchor_with_the_additive_generator(home, tmp_path):
     """pretrain.project_latent: imitation keeps the first layer orthogonal to g's latent map."""
-    from spvt_rl.fit_generator import ensure_generator
-    from spvt_rl.models.nuisance import LatentProjection
-
     args = ["task=lane", "preset=smoke", f"home={home}", "generator=additive"]
     cfg = compose([*args, "pretrain.project_latent=true"])
     plain = pre.anchor_stage(compose(args)).key
     assert pre.anchor_stage(cfg).key != plain  # the generator is part of the anchor's key
-    path = pre.run(cfg, tmp_path)
+    path = pretrain.run(cfg, tmp_path)
     info = json.loads((path / "info.json").read_text())
     assert info["latent_leakage"] < 1e-5
     anchor = pre.ensure_anchor(cfg)
     generator = ensure_generator(cfg)
     assert LatentProjection(generator).leakage(anchor) < 1e-5
-    s = pre.make_task(cfg.task).condition(torch.zeros(3, 6))
+    s = make_task(cfg.task).condition(torch.zeros(3, 6))
     s[:, 2] = 1.0
     with torch.no_grad():
         a = torch.stack([anchor(generator(torch.rand(3, 10) * 2 - 1, s)) for _ in range(16)])

@@ -8,6 +8,7 @@ import shlex
 import pytest
 import torch
 
+from spvt_rl.artifacts.models import load_initial_controller
 from spvt_rl.config import compose
 from spvt_rl.models.checkpoint import load_checkpoint
 from spvt_rl.train import run
@@ -61,7 +62,6 @@ def test_interrupted_then_resumed_run_matches_uninterrupted(
 def test_init_from_a_controller_checkpoint_and_mismatch_error(tmp_path):
     from spvt_rl.models.checkpoint import save_checkpoint
     from spvt_rl.models.controller import MLPController
-    from spvt_rl.train import load_initial_controller
 
     arch = {"kind": "mlp_controller", "image_shape": [1, 4, 4], "action_dim": 1, "hidden": [8]}
     src = MLPController((1, 4, 4), 1, hidden=(8,))

@@ -8,8 +8,9 @@ import json
 import pytest
 import torch
 
+from spvt_rl.artifacts.models import parse_controller_specs, resolve_image_eps
 from spvt_rl.config import compose
-from spvt_rl.verify.command import parse_controller_specs, resolve_image_eps, run
+from spvt_rl.verify.command import run
 from spvt_rl.verify.report import CURVE_COLUMNS, read_curve_csv
 
 pytestmark = pytest.mark.reference

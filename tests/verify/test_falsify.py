@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from spvt_rl.verify import command
+from spvt_rl.verify import spv
 from spvt_rl.verify.falsify import SoundnessError, check_disjoint, falsify, rollout
 
 F64 = torch.float64
@@ -74,9 +74,9 @@ def test_run_spv_fails_loudly_when_verification_claims_a_falsified_state(
     def overclaiming(gen, ctrl, task, states, K, method, **_):
         return np.full(states.shape[0], K)
 
-    monkeypatch.setattr(command, "verify_controller", overclaiming)
+    monkeypatch.setattr(spv, "verify_controller", overclaiming)
     with pytest.raises(SoundnessError, match="SOUNDNESS BUG"):
-        command.run_spv(
+        spv.run_spv(
             gen, {"broken": ctrl}, toy_task, states, K, "ibp", tmp_path, progress=False,
             falsify_options={"samples": 2, "pgd_steps": 6, "search_dtype": "float64"},
         )  # fmt: skip

@@ -9,13 +9,14 @@ import json
 import pytest
 import torch
 
+from spvt_rl.artifacts.models import load_generator_file
 from spvt_rl.config import compose
 from spvt_rl.evaluate import run as evaluate_run
 from spvt_rl.models.checkpoint import save_checkpoint
 from spvt_rl.models.controller import MLPController
 from spvt_rl.models.generator import MLPGenerator
 from spvt_rl.tasks import make_task
-from spvt_rl.verify.command import load_generator_file, run
+from spvt_rl.verify.command import run
 from spvt_rl.verify.report import SUMMARY_JSON
 
 

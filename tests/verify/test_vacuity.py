@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from spvt_rl.models.controller import MLPController
-from spvt_rl.verify.command import run_spv
 from spvt_rl.verify.reach import reach
 from spvt_rl.verify.report import SUMMARY_JSON, ControllerSPV, read_curve_csv, write_spv_report
+from spvt_rl.verify.spv import run_spv
 from spvt_rl.verify.vacuity import (
     VACUOUS_TEXT,
     action_widths,
