@@ -1,4 +1,5 @@
-"""The layers never import an entry point (DESIGN.md: data flows one way; entry points are thin).
+"""The layers never import an entry point, and no entry point imports another (DESIGN.md: data
+flows one way; entry points are thin: parse config, build objects, call a layer).
 
 Reads every module under `spvt_rl/` with `ast` (nothing is imported): top-level and
 function-local `import` / `from ... import`, and string literals naming an entry-point module
@@ -74,23 +75,59 @@ def test_the_walk_sees_every_kind_of_import():
     found = {name for name, _ in imported_modules(source, "spvt_rl.verify.stats")}
     assert found >= {"spvt_rl.pretrain", "spvt_rl.train", "spvt_rl.evaluate"}
     assert "spvt_rl.verify.command" in found
-    pipeline = PACKAGE / "pipeline.py"
-    assert "spvt_rl.train" in {
-        n for n, _ in imported_modules(pipeline.read_text(), "spvt_rl.pipeline")
+    main = PACKAGE / "verify" / "__main__.py"
+    assert "spvt_rl.verify.command" in {
+        n for n, _ in imported_modules(main.read_text(), "spvt_rl.verify.__main__")
     }
+
+
+#: the one entry point allowed to import another: `python -m spvt_rl.verify` is its command
+SAME_COMMAND = {"spvt_rl.verify.__main__": {"spvt_rl.verify.command"}}
+
+#: an entry point longer than this is doing a layer's work
+MAX_ENTRY_POINT_LINES = 200
+
+
+def entry_point_paths() -> list[Path]:
+    return [p for p in modules() if module_name(p) in ENTRY_POINTS]
 
 
 @pytest.mark.parametrize("path", modules(), ids=module_name)
 def test_layers_do_not_import_entry_points(path):
     module = module_name(path)
     if module in ENTRY_POINTS:
-        pytest.skip("an entry point may run other stages")
+        pytest.skip("entry points: test_entry_points_do_not_import_entry_points")
     bad = [
         f"line {line}: {name}"
         for name, line in imported_modules(path.read_text(), module)
         if name in ENTRY_POINTS
     ]
     assert not bad, f"{module} (a layer) imports entry points: {bad}"
+
+
+@pytest.mark.parametrize("path", entry_point_paths(), ids=module_name)
+def test_entry_points_do_not_import_entry_points(path):
+    """What two commands share (the pipeline runs every stage) lives in a layer both import."""
+    module = module_name(path)
+    allowed = SAME_COMMAND.get(module, set())
+    bad = [
+        f"line {line}: {name}"
+        for name, line in imported_modules(path.read_text(), module)
+        if name in ENTRY_POINTS and name != module and name not in allowed
+    ]
+    assert not bad, f"{module} (an entry point) imports other entry points: {bad}"
+
+
+def test_the_entry_point_check_sees_an_entry_point_importing_another():
+    source = "from spvt_rl import train\nfrom spvt_rl.verify.command import run\n"
+    found = {name for name, _ in imported_modules(source, "spvt_rl.pipeline")}
+    assert {"spvt_rl.train", "spvt_rl.verify.command"} <= found & ENTRY_POINTS
+
+
+@pytest.mark.parametrize("path", entry_point_paths(), ids=module_name)
+def test_entry_points_are_thin(path):
+    n = len(path.read_text().splitlines())
+    assert n < MAX_ENTRY_POINT_LINES, f"{module_name(path)} has {n} lines; move work to a layer"
 
 
 @pytest.mark.parametrize("path", modules(), ids=module_name)

@@ -1,0 +1,68 @@
+"""Stage keys are the cache's addresses: the same settings give the same key in every process
+(so an existing cache keeps being reused), and a setting that changes what is built changes
+the key of that stage and of the stages built from it, and of no others."""
+
+from __future__ import annotations
+
+import pytest
+from torch import nn
+
+from spvt_rl.artifacts.anchor import anchor_stage
+from spvt_rl.artifacts.generator import generator_stage
+from spvt_rl.artifacts.training import checkpoint_path
+from spvt_rl.config import compose
+from spvt_rl.data.dataset import dataset_stage
+from spvt_rl.tasks import make_task
+
+CASES = [
+    ["task=lane"],
+    ["task=minicity"],
+    ["task=lane", "generator=additive", "pretrain.project_latent=true"],
+    ["task=lane", "generator=additive", "pretrain.latent_width_weight=0.01"],
+    ["task=drone"],
+    ["task=drone", "pretrain.ppo.obs=generator"],
+    ["task=taxi"],
+]
+
+
+def keys(overrides: list[str], home: str) -> dict[str, str]:
+    """Every stage key of one composed config."""
+    cfg = compose([*overrides, f"home={home}"])
+    generator, anchor = generator_stage(cfg), anchor_stage(cfg)
+    g, a = nn.Module(), nn.Module()
+    g.artifact_dir, a.artifact_dir = generator.path, anchor.path
+    return {
+        "dataset": dataset_stage(cfg).key,
+        "generator": generator.key,
+        "generator latent 4": generator_stage(cfg, 4).key,
+        "anchor": anchor.key,
+        "spvt-train": checkpoint_path(cfg, make_task(cfg.task), g, a).parent.name,
+    }
+
+
+@pytest.mark.parametrize("overrides", CASES, ids=" ".join)
+def test_keys_are_the_same_for_the_same_settings(overrides, tmp_path):
+    assert keys(overrides, str(tmp_path)) == keys(overrides, str(tmp_path))
+
+
+def changed(base: list[str], extra: str, home: str) -> set[str]:
+    before, after = keys(base, home), keys([*base, extra], home)
+    return {name for name in before if before[name] != after[name]}
+
+
+def test_a_setting_changes_its_stage_and_the_stages_downstream(tmp_path):
+    home, lane = str(tmp_path), ["task=lane"]
+    everything = {"dataset", "generator", "generator latent 4", "anchor", "spvt-train"}
+    assert changed(lane, "data.n=123", home) == everything
+    generator = {"generator", "generator latent 4", "spvt-train"}  # training starts from g
+    assert changed(lane, "gan.l1_weight=5", home) == generator
+    assert changed(lane, "pretrain.epochs=3", home) == {"anchor", "spvt-train"}
+    assert changed(lane, "loss.lambda_safety=0.5", home) == {"spvt-train"}
+    latent = ["task=lane", "generator=additive", "pretrain.project_latent=true"]
+    assert "anchor" in changed(latent, "gan.l1_weight=5", home)  # the anchor uses g
+
+
+def test_display_settings_change_no_key(tmp_path):
+    home, lane = str(tmp_path), ["task=lane"]
+    for extra in ("gan.progress=false", "pretrain.progress=false", "train.resume=true"):
+        assert changed(lane, extra, home) == set(), extra
