@@ -66,6 +66,8 @@ loss:
   lambda_perf: 0.25        # lambda_1 (paper: 0.25)
   lambda_safety: 1.0       # lambda_2 (paper: 1.0)
   perf_target: expert      # imitation target: expert (task.expert_output) | anchor
+  perf_images: generator   # L_perf's images: generator (g(z, s), fresh z) | dataset (the true
+                           # (image, state) pairs the anchor imitated; needs the task's dataset)
   bound_options: {}        # extra compute_bounds options inside the loss
   skip_saturated: true     # no more bound passes once a sample's action box is [-1, 1] (speed)
   coupled_step: true       # bicycle tasks: bound the heading update with the steering it gets

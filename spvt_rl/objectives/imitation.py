@@ -3,6 +3,10 @@
 MSE between the controller's output on a generated image g(z, condition(s)), z drawn fresh from
 the latent box, and the target: the task's expert output for s (default) or the anchor
 controller's output on the same image (`target="anchor"`). The generator is frozen.
+
+When the input TensorDict carries an `image` for each state (e.g. true camera images of a
+dataset, `loss.perf_images=dataset`), the loss uses those images instead of generating any: the
+paper's "l2 loss between predictions and ground truth" on real data.
 """
 
 from __future__ import annotations
@@ -37,10 +41,12 @@ class ImitationLoss(LossModule):
 
     @dataclass
     class _AcceptedKeys:
-        """`state` [B, state_dim] is read; a present `target` [B, action_dim] is used as is."""
+        """`state` [B, state_dim] is read; a present `target` [B, action_dim] is used as is,
+        and a present `image` [B, C, H, W] replaces the generated image."""
 
         state: NestedKey = "state"
         target: NestedKey = "target_output"
+        image: NestedKey = "image"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -98,11 +104,18 @@ class ImitationLoss(LossModule):
                 f"{self.task.state_dim}], got {tuple(states.shape)}"
             )
         check_eval_batchnorm(self.controller, "the controller")
-        z = self.task.sample_latent(
-            states.shape[0], self.generator_rng, device=states.device, dtype=states.dtype
-        )
-        with torch.no_grad():
-            image = self.generator(z, self.task.condition(states))
+        image = tensordict.get(self.tensor_keys.image, None)
+        if image is None:
+            z = self.task.sample_latent(
+                states.shape[0], self.generator_rng, device=states.device, dtype=states.dtype
+            )
+            with torch.no_grad():
+                image = self.generator(z, self.task.condition(states))
+        elif image.shape[0] != states.shape[0] or not torch.isfinite(image).all():
+            raise ValueError(
+                f"{self.tensor_keys.image!r} must hold one finite image per state, got "
+                f"{tuple(image.shape)} for {states.shape[0]} states"
+            )
         output = self.controller(image)
         target = tensordict.get(self.tensor_keys.target, None)
         if target is None:

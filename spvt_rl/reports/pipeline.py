@@ -21,11 +21,11 @@ from spvt_rl.verify.report import (
     informativeness_lines,
     read_curve_csv,
     read_spv_summary,
+    table_ks,
 )
 
 STAGES = ("collect", "fit_generator", "invert", "pretrain", "train", "verify", "evaluate")
 REPORT_FILE = "report.md"
-REPORT_KS = (5, 10, 15, 20, 50)
 
 
 def _read_json(path: Path) -> dict[str, Any] | None:
@@ -183,8 +183,9 @@ def write_report(
             "falsified fraction (lower bound on the unsafe share) |",
             "| --- | --- | --- | --- | --- | --- |",
         ]
+        shown = table_ks(max(row["k"] for row in rows))
         for row in rows:
-            if row["k"] in REPORT_KS:
+            if row["k"] in shown:
                 lines.append(
                     f"| {row['controller']} | {row['k']} | {_fmt(row['verified_fraction'])} | "
                     f"{_fmt(row['hoeffding_lb'])} | {_fmt(row['clopper_pearson_lb'])} | "

@@ -12,9 +12,7 @@ import numpy as np
 
 from spvt_rl import atomic
 from spvt_rl.verify import stats
-from spvt_rl.verify.report import vacuity_fields
-
-REPORT_KS = (5, 10, 15, 20, 50)
+from spvt_rl.verify.report import TABLE_KS, table_ks, vacuity_fields
 
 
 def spv_fields(curves: Mapping[str, Any], k_max: int, delta: float) -> dict[str, dict[str, Any]]:
@@ -23,7 +21,7 @@ def spv_fields(curves: Mapping[str, Any], k_max: int, delta: float) -> dict[str,
     for name, r in curves.items():
         steps = np.asarray(r.verified_steps)
         row = {}
-        for k in sorted({*(k for k in REPORT_KS if k <= k_max), k_max}):
+        for k in table_ks(k_max):
             frac = float(np.mean(steps >= k))
             row[f"verified_K{k}"] = frac
             row[f"hoeffding_lb_K{k}"] = float(stats.hoeffding_lb(frac, steps.size, delta))
@@ -54,7 +52,7 @@ def print_results(results: Mapping[str, Any]) -> None:
     """One console line per controller: Hoeffding bounds, imitation MSE, reward."""
     for name, r in results["controllers"].items():
         lbs = ", ".join(
-            f"K={k}: {r[f'hoeffding_lb_K{k}']:.3f}" for k in REPORT_KS if f"hoeffding_lb_K{k}" in r
+            f"K={k}: {r[f'hoeffding_lb_K{k}']:.3f}" for k in TABLE_KS if f"hoeffding_lb_K{k}" in r
         )
         mse = r.get("imitation_mse")
         print(

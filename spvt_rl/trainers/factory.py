@@ -6,9 +6,11 @@ from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig
-from torch import nn
+from torch import Tensor, nn
 
+from spvt_rl.artifacts.anchor import imitation_data_config
 from spvt_rl.config import to_container
+from spvt_rl.data import dataset as ds
 from spvt_rl.runtime import derived_seed
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.curriculum import Curriculum
@@ -44,7 +46,7 @@ def build_trainer(
             task, generator, anchor, settings,
             AdaptiveSettings.from_mapping(to_container(cfg.adaptive)), curriculum, draw,
             seed=derived_seed(int(cfg.seed), "spvt-train"), checkpoint=checkpoint,
-            logger=logger, bound_options=bound_options,
+            logger=logger, bound_options=bound_options, perf_data=perf_pairs(cfg, settings),
         )  # fmt: skip
     if kind == "ppo":
         return PPOSafetySPVT.from_config(
@@ -52,3 +54,11 @@ def build_trainer(
             image_eps=image_eps, bound_options=bound_options,
         )  # fmt: skip
     raise ValueError(f"unknown trainer.kind {kind!r}; choose supervised or ppo")
+
+
+def perf_pairs(cfg: DictConfig, settings: SupervisedSettings) -> tuple[Tensor, Tensor] | None:
+    """`loss.perf_images=dataset`: the anchor's own (true image, state) pairs, else None."""
+    if settings.perf_images != "dataset":
+        return None
+    data = ds.ensure_dataset(imitation_data_config(cfg))
+    return ds.dataset_tensors(data)

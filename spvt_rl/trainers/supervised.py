@@ -36,6 +36,7 @@ from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.curriculum import Curriculum
 
 StateDraw = Callable[[int, torch.Generator], torch.Tensor]
+PERF_IMAGES = ("generator", "dataset")
 
 
 @dataclass
@@ -52,6 +53,7 @@ class SupervisedSettings:
     lambda_perf: float = 0.25
     lambda_safety: float = 1.0
     perf_target: str = "expert"
+    perf_images: str = "generator"
     bounds: str = "crown-ibp"
     image_eps: float = 0.0
     skip_saturated: bool = False
@@ -71,6 +73,10 @@ class SupervisedSettings:
             raise ValueError(f"learning rates must be positive, got {s.lr} -> {s.lr_final}")
         if s.lambda_perf < 0 or s.lambda_safety < 0:
             raise ValueError("lambda_perf and lambda_safety must be >= 0")
+        if s.perf_images not in PERF_IMAGES:
+            raise ValueError(
+                f"loss.perf_images must be one of {PERF_IMAGES}, got {s.perf_images!r}"
+            )
         return s
 
 
@@ -141,8 +147,12 @@ class SupervisedSPVT:
         checkpoint: Path | None = None,
         logger: Any | None = None,
         bound_options: Mapping[str, Any] | None = None,
+        perf_data: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> None:
+        """`perf_data`: (true images [M, C, H, W], their states [M, state_dim]) for
+        `settings.perf_images == "dataset"`; L_perf then draws its batches from these pairs."""
         self.task = task
+        self.perf_data = _checked_perf_data(settings, perf_data, task)
         self.settings = settings
         self.curriculum = curriculum
         self.checkpoint = checkpoint
@@ -157,6 +167,7 @@ class SupervisedSPVT:
         self.device = next(self.controller.parameters()).device
         self.data_rng = torch.Generator().manual_seed(int(seed))
         self.latent_rng = torch.Generator().manual_seed(int(seed) + 1)
+        self.perf_rng = torch.Generator().manual_seed(int(seed) + 2)
         self.imitation = ImitationLoss(
             generator, self.controller, task, target=settings.perf_target, anchor=anchor,
             weight=settings.lambda_perf, generator_rng=self.latent_rng,
@@ -192,8 +203,14 @@ class SupervisedSPVT:
             self.imitation.generator, anchor, self.task, target=self.settings.perf_target,
             anchor=anchor, generator_rng=torch.Generator().manual_seed(1),
         )  # fmt: skip
+        if self.perf_data is not None:
+            images, data_states = self.perf_data
+            pick = torch.randperm(images.shape[0], generator=g)[: min(1024, images.shape[0])]
+            td = TensorDict({"state": data_states[pick], "image": images[pick]}, [pick.numel()])
+        else:
+            td = TensorDict({"state": states}, [states.shape[0]])
         with torch.no_grad():
-            base = float(probe(TensorDict({"state": states}, [states.shape[0]]))["perf_mse"])
+            base = float(probe(td.to(self.device))["perf_mse"])
         self.anchor_perf_mse = base
         return max(adaptive.perf_target * base, adaptive.perf_floor)
 
@@ -218,7 +235,7 @@ class SupervisedSPVT:
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
             "data": self.data.state_dict(),
-            "rng": rng_states(self.latent_rng),
+            "rng": rng_states(self.latent_rng, self.perf_rng),
             "history": list(self.history),
             "perf_threshold": self.perf_threshold,
         }
@@ -228,7 +245,7 @@ class SupervisedSPVT:
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self.data.load_state_dict(state["data"])  # also restores data_rng (shared by S_A)
-        set_rng_states(state["rng"], self.latent_rng)
+        set_rng_states(state["rng"], self.latent_rng, self.perf_rng)
         self.history = [dict(h) for h in state["history"]]
         self.perf_threshold = float(state["perf_threshold"])
         self.epoch = int(state["epoch"])
@@ -271,7 +288,7 @@ class SupervisedSPVT:
             batch = self.data.sample(s.batch_size)
             states = batch.get("state").to(self.device)
             td = TensorDict({"state": states}, batch_size=batch.batch_size, device=self.device)
-            losses = self.safety(td).update(self.imitation(td))
+            losses = self.safety(td).update(self.imitation(self._perf_batch(td)))
             total = sum(v for key, v in losses.items() if key.startswith("loss_"))
             if not torch.isfinite(total):
                 raise FloatingPointError(f"SPVT loss is not finite at epoch {self.epoch + 1}")
@@ -303,6 +320,17 @@ class SupervisedSPVT:
         self.epoch += 1
         return metrics
 
+    def _perf_batch(self, td: TensorDict) -> TensorDict:
+        """L_perf's input: the batch's states (generated images), or as many true (image,
+        state) pairs drawn from `perf_data`."""
+        if self.perf_data is None:
+            return td
+        images, states = self.perf_data
+        pick = torch.randint(images.shape[0], (td.shape[0],), generator=self.perf_rng)
+        return TensorDict(
+            {"state": states[pick], "image": images[pick]}, batch_size=td.batch_size
+        ).to(self.device)
+
     def fit(self, stop_after: int | None = None) -> nn.Module:
         """Train to `settings.epochs` (or stop after `stop_after` more epochs: interruption)."""
         bar = tqdm(
@@ -325,3 +353,24 @@ class SupervisedSPVT:
             done += 1
         bar.close()
         return self.controller.eval()
+
+
+def _checked_perf_data(
+    settings: SupervisedSettings,
+    perf_data: tuple[torch.Tensor, torch.Tensor] | None,
+    task: Task,
+) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The (images, states) pairs L_perf uses with perf_images=dataset, checked; else None."""
+    if settings.perf_images == "generator":
+        return None
+    if perf_data is None:
+        raise ValueError("loss.perf_images=dataset needs the task's (image, state) dataset")
+    images, states = perf_data
+    if images.ndim != 4 or states.shape != (images.shape[0], task.state_dim):
+        raise ValueError(
+            f"perf_images=dataset needs images [M, C, H, W] and states [M, {task.state_dim}], "
+            f"got {tuple(images.shape)} and {tuple(states.shape)}"
+        )
+    if not (torch.isfinite(images).all() and torch.isfinite(states).all()):
+        raise ValueError("the perf_images=dataset pairs contain NaN or infinite values")
+    return images, states

@@ -38,6 +38,8 @@ TABLE_KS = (5, 10, 15, 20, 30, 50, 100)
 def table_ks(k_max: int) -> list[int]:
     """The horizons a table shows: the usual ones up to `k_max`, and `k_max` itself."""
     return sorted({*(k for k in TABLE_KS if k <= k_max), int(k_max)})
+
+
 SUMMARY_JSON = "spv_summary.json"
 VACUITY_RULE = (
     f"Rule: a certificate is vacuous when verified - dynamics-only <= {VACUOUS_TOLERANCE:g} "

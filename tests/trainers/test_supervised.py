@@ -81,3 +81,66 @@ def test_resume_rejects_a_foreign_checkpoint(tmp_path):
     torch.save({"kind": "something-else"}, tmp_path / "x.pt")
     with pytest.raises(ValueError, match="not a supervised SPVT checkpoint"):
         _trainer(tmp_path).resume_from(tmp_path / "x.pt")
+
+
+def _dataset_trainer(tmp_path, perf_data, epochs=2):
+    task = TinyLaneTask()
+    gen, anchor = tiny_models(0)
+    settings = SupervisedSettings(
+        epochs=epochs, batch_size=12, batches_per_epoch=2, lr=3e-3, lr_final=3e-4,
+        bounds="crown", perf_images="dataset", progress=False,
+    )  # fmt: skip
+    adaptive = AdaptiveSettings(s0_size=48, capacity=12, warmup_epochs=1, hard_fraction=0.25)
+    return SupervisedSPVT(
+        task, gen, anchor, settings, adaptive, Curriculum(total=epochs, k_start=2, k_end=3),
+        task.sample_initial_states, seed=0, checkpoint=tmp_path / "ckpt.pt", perf_data=perf_data,
+    )  # fmt: skip
+
+
+def _true_pairs(task, n=40):
+    """Stand-in 'camera' images: any fixed images the generator would never draw."""
+    states = task.sample_initial_states(n, torch.Generator().manual_seed(3))
+    gen, _ = tiny_models(5)
+    z = task.sample_latent(n, torch.Generator().manual_seed(4))
+    with torch.no_grad():
+        images = torch.tanh(3 * gen(z, task.condition(states)))
+    return images, states
+
+
+def test_perf_images_dataset_scores_the_controller_on_the_given_images(tmp_path):
+    task = TinyLaneTask()
+    images, states = _true_pairs(task)
+    trainer = _dataset_trainer(tmp_path, (images, states))
+    from tensordict import TensorDict
+
+    td = trainer._perf_batch(TensorDict({"state": states[:12]}, [12]))
+    assert td["image"].shape == (12, *images.shape[1:])
+    rows = [int((images == im).flatten(1).all(1).nonzero()[0]) for im in td["image"]]
+    assert torch.equal(td["state"], states[rows])  # each image keeps its own state
+    with torch.no_grad():
+        want = torch.mean((trainer.controller(td["image"]) - task.expert_output(td["state"])) ** 2)
+        got = trainer.imitation(td)["perf_mse"]
+    assert float(got) == pytest.approx(float(want), rel=1e-6)
+    # the p-rule's threshold comes from the anchor on the same true pairs
+    with torch.no_grad():
+        anchor_mse = torch.mean(
+            (trainer.imitation.anchor(images) - task.expert_output(states)) ** 2
+        )
+    assert trainer.anchor_perf_mse == pytest.approx(float(anchor_mse), rel=1e-5)
+    trainer.fit()
+    assert len(trainer.history) == 2
+
+
+def test_perf_images_dataset_needs_the_pairs_and_checks_them(tmp_path):
+    task = TinyLaneTask()
+    images, states = _true_pairs(task)
+    with pytest.raises(ValueError, match="needs the task's"):
+        _dataset_trainer(tmp_path, None)
+    with pytest.raises(ValueError, match="states"):
+        _dataset_trainer(tmp_path, (images, states[:5]))
+    bad = images.clone()
+    bad[0, 0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        _dataset_trainer(tmp_path, (bad, states))
+    with pytest.raises(ValueError, match="perf_images"):
+        SupervisedSettings.from_mapping({"perf_images": "camera"})
