@@ -104,6 +104,13 @@ _SQUASH_FUNCTIONS: dict[Any, tuple[float, float]] = {
     F.sigmoid: (0.0, 1.0),
 }
 _SQUASH_METHODS = {"tanh": (-1.0, 1.0), "sigmoid": (0.0, 1.0)}
+_CLAMP_FUNCTIONS = (torch.clamp, torch.clip, F.hardtanh)
+_CLAMP_METHODS = ("clamp", "clip")
+#: per fx node kind: (squashing targets -> output range, clamp targets, shape-only targets)
+_TARGET_TABLES = {
+    "call_function": (_SQUASH_FUNCTIONS, _CLAMP_FUNCTIONS, _SHAPE_FUNCTIONS),
+    "call_method": (_SQUASH_METHODS, _CLAMP_METHODS, _SHAPE_METHODS),
+}
 
 
 def _clamp_range(node: fx.Node) -> tuple[float, float] | None:
@@ -144,26 +151,19 @@ def controller_output_range(controller: nn.Module) -> tuple[tuple[float, float] 
             for kind, bounds in _SQUASH_MODULES.items():
                 if isinstance(sub, kind):
                     return bounds, f"final {where}"
-        elif node.op == "call_function":
-            where = getattr(node.target, "__name__", str(node.target))
-            if node.target in _SQUASH_FUNCTIONS:
-                return _SQUASH_FUNCTIONS[node.target], f"final {where}"
-            if node.target in (torch.clamp, torch.clip, F.hardtanh):
+        elif node.op in _TARGET_TABLES:
+            squash, clamps, shapes = _TARGET_TABLES[node.op]
+            if node.op == "call_method":
+                where = f".{node.target}()"
+            else:
+                where = getattr(node.target, "__name__", str(node.target))
+            if node.target in squash:
+                return squash[node.target], f"final {where}"
+            if node.target in clamps:
                 limits = _clamp_range(node)
                 if limits is not None:
                     return limits, f"final {where}"
-            if node.target in _SHAPE_FUNCTIONS:
-                node = node.args[0]
-                continue
-        elif node.op == "call_method":
-            where = f".{node.target}()"
-            if node.target in _SQUASH_METHODS:
-                return _SQUASH_METHODS[str(node.target)], f"final {where}"
-            if node.target in ("clamp", "clip"):
-                limits = _clamp_range(node)
-                if limits is not None:
-                    return limits, f"final {where}"
-            if node.target in _SHAPE_METHODS:
+            if node.target in shapes:
                 node = node.args[0]
                 continue
         elif node.op == "placeholder":
