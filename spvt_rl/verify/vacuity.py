@@ -182,28 +182,6 @@ def sampled_action_width(
     return torch.cat(out)
 
 
-def crown_action_width(
-    generator: nn.Module,
-    controller: nn.Module,
-    task: Task,
-    states: Tensor,
-    method: str,
-    image_eps: float = 0.0,
-    chunk_size: int = 500,
-    bound_options: Mapping[str, Any] | None = None,
-) -> Tensor:
-    """The bound method's action width at the point states over the latent box, [N, a]."""
-    out = []
-    with torch.no_grad():
-        for i in range(0, states.shape[0], max(int(chunk_size), 1)):
-            s = states[i : i + chunk_size]
-            a_lo, a_hi = action_bounds(
-                generator, controller, task, s, s, method, image_eps, **dict(bound_options or {})
-            )
-            out.append(a_hi - a_lo)
-    return torch.cat(out)
-
-
 def action_widths(
     generator: nn.Module,
     controller: nn.Module,
@@ -217,10 +195,18 @@ def action_widths(
     samples: int = WIDTH_SAMPLES,
     seed: int = 0,
 ) -> ActionWidths:
-    """CROWN and sampled action widths at the point states (models in dtype/device, eval)."""
-    crown = crown_action_width(
-        generator, controller, task, states, method, image_eps, chunk_size, bound_options
-    )
+    """CROWN and sampled action widths at the point states (models in dtype/device, eval):
+    the bound method's action box over the latent box in chunks of `chunk_size` states, and
+    max - min over `samples` latents (`sampled_action_width`)."""
+    bounded = []
+    with torch.no_grad():
+        for i in range(0, states.shape[0], max(int(chunk_size), 1)):
+            s = states[i : i + chunk_size]
+            a_lo, a_hi = action_bounds(
+                generator, controller, task, s, s, method, image_eps, **dict(bound_options or {})
+            )
+            bounded.append(a_hi - a_lo)
+    crown = torch.cat(bounded)
     latents = latent_samples(task, samples, seed, states.dtype, states.device)
     sampled = sampled_action_width(generator, controller, task, states, latents)
     return ActionWidths(
