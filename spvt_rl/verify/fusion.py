@@ -46,7 +46,26 @@ def _bound(
     method: str,
     rows: InputRows | None,
     options: dict[str, Any],
+    *,
+    in_float64: bool = False,
 ) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
+    """(lb, ub, row_lb, row_ub) from one `compute_bounds` pass. `in_float64` (the fused pass):
+    float32 boxes are bounded in float64 and rounded outward back. In float32 the fused chain's
+    larger terms (the offsets C and C_i times the weights) would widen the rounding budgets
+    (~0.03 on a lane-sized pair); in float64 it is the generic float32 bound or tighter, and
+    still 1.5x faster."""
+    dtype = lower[0].dtype
+    if in_float64 and dtype == torch.float32:
+        wide = torch.float64
+        lo64 = tuple(t.to(wide) for t in lower)
+        hi64 = tuple(t.to(wide) for t in upper)
+        if rows is not None:
+            weights = tuple(None if w is None else w.to(wide) for w in rows.weights)
+            rows = InputRows(rows.index, weights)
+        res = _bound(module, lo64, hi64, method, rows, options)
+        return tuple(  # type: ignore[return-value]
+            None if r is None else _outward(r, dtype, down=k % 2 == 0) for k, r in enumerate(res)
+        )
     if rows is None:
         lo, hi = compute_bounds(module, lower, upper, method=method, **options)
         return lo, hi, None, None
@@ -65,32 +84,6 @@ def _outward(x: Tensor, dtype: torch.dtype, down: bool) -> Tensor:
     return y + step
 
 
-def _bound_fused(
-    module: FusedPerceptionController,
-    lower: tuple[Tensor, ...],
-    upper: tuple[Tensor, ...],
-    method: str,
-    rows: InputRows | None,
-    options: dict[str, Any],
-) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
-    """The fused pass; float32 boxes are bounded in float64 and rounded outward back. In
-    float32 the fused chain's larger terms (the offsets C and C_i times the weights) would
-    widen the rounding budgets (~0.03 on a lane-sized pair); in float64 it is the generic
-    float32 bound or tighter, and still 1.5x faster."""
-    dtype = lower[0].dtype
-    if dtype != torch.float32:
-        return _bound(module, lower, upper, method, rows, options)
-    wide = torch.float64
-    lo64 = tuple(t.to(wide) for t in lower)
-    hi64 = tuple(t.to(wide) for t in upper)
-    if rows is not None:
-        rows = InputRows(rows.index, tuple(None if w is None else w.to(wide) for w in rows.weights))
-    res = _bound(module, lo64, hi64, method, rows, options)
-    return tuple(  # type: ignore[return-value]
-        None if r is None else _outward(r, dtype, down=k % 2 == 0) for k, r in enumerate(res)
-    )
-
-
 def bound_composition(
     module: nn.Module,
     lower: Sequence[Tensor],
@@ -105,7 +98,7 @@ def bound_composition(
     offsets to the batch's IBP image bound, then bounds the boxes where its precondition
     holds and hands the others (non-finite or huge image bounds, or a latent box beyond
     [-C, C]) to its plain composition (float32 boxes: the fused pass runs in float64, see
-    `_bound_fused`); any other module is bounded as it is."""
+    `_bound`); any other module is bounded as it is."""
     lower, upper = tuple(lower), tuple(upper)
     if not isinstance(module, FusedPerceptionController):
         return _bound(module, lower, upper, method, rows, options)
@@ -115,17 +108,15 @@ def bound_composition(
     module.fit_pixel_offsets(image_lo)
     ok = module.holds(lower[0], image_lo)
     if bool(ok.all()):
-        return _bound_fused(module, lower, upper, method, rows, options)
+        return _bound(module, lower, upper, method, rows, options, in_float64=True)
     if not bool(ok.any()):
         return _bound(module.plain, lower, upper, method, rows, options)
     parts = []
     for fused, idx in ((True, ok.nonzero()[:, 0]), (False, (~ok).nonzero()[:, 0])):
         lo = tuple(t.index_select(0, idx) for t in lower)
         hi = tuple(t.index_select(0, idx) for t in upper)
-        if fused:
-            parts.append((idx, _bound_fused(module, lo, hi, method, rows, options)))
-        else:
-            parts.append((idx, _bound(module.plain, lo, hi, method, rows, options)))
+        part = module if fused else module.plain
+        parts.append((idx, _bound(part, lo, hi, method, rows, options, in_float64=fused)))
     batch = lower[0].shape[0]
     merged: list[Tensor | None] = []
     for k in range(4):
