@@ -24,6 +24,15 @@ def _models(seed: int = 0):
     return gen.eval(), ctrl.eval()
 
 
+def _crown_over_latent_box(gen, ctrl, s):
+    """CROWN's action box of ctrl(gen(z, s)) over z in [-1, 1]^3 at the point conditions s."""
+    z_one = torch.ones(s.shape[0], 3, dtype=s.dtype)
+    with torch.no_grad():
+        return compute_bounds(
+            PerceptionController(gen, ctrl), (-z_one, s), (z_one, s), method="crown"
+        )
+
+
 def test_additive_generator_is_affine_in_the_latent():
     gen, _ = _models()
     s = torch.randn(5, 2)
@@ -46,14 +55,7 @@ def test_projection_makes_the_action_latent_invariant_and_crown_proves_it():
     with torch.no_grad():
         actions = torch.stack([c64(g64(z[i], s)) for i in range(64)])
     assert float((actions.max(0).values - actions.min(0).values).max()) < 1e-5
-    module = PerceptionController(g64, c64)
-    with torch.no_grad():
-        lo, hi = compute_bounds(
-            module,
-            (-torch.ones(6, 3, dtype=torch.float64), s),
-            (torch.ones(6, 3, dtype=torch.float64), s),
-            method="crown",
-        )
+    lo, hi = _crown_over_latent_box(g64, c64, s)
     assert bool(((actions >= lo) & (actions <= hi)).all())  # containment
     assert float((hi - lo).max()) < 1e-4  # the bound sees the invariance
 
@@ -61,14 +63,7 @@ def test_projection_makes_the_action_latent_invariant_and_crown_proves_it():
 def test_unprojected_controller_gets_a_wide_bound():
     gen, ctrl = _models()
     s = torch.randn(6, 2, dtype=torch.float64)
-    module = PerceptionController(gen.double(), ctrl.double())
-    with torch.no_grad():
-        lo, hi = compute_bounds(
-            module,
-            (-torch.ones(6, 3, dtype=torch.float64), s),
-            (torch.ones(6, 3, dtype=torch.float64), s),
-            method="crown",
-        )
+    lo, hi = _crown_over_latent_box(gen.double(), ctrl.double(), s)
     assert float((hi - lo).max()) > 1e-2
 
 
