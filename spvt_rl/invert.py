@@ -1,13 +1,7 @@
 """`python -m spvt_rl.invert task=X`: the empirical check of Assumption 1.
 
-For every held-out real image o = h(s, omega) of the generator's dataset (never seen in training)
-projected Adam with restarts searches the latent box for the z minimising ||o - g(s, z)||
-(`trainers/inversion.py`). The summary (mean/max MSE, L-inf and L2 residual quantiles) is saved
-as `assumption1.json` inside the generator's artifact folder; its `epsilon_linf` (the largest
-L-inf residual) is what `verify.image_eps=auto` widens generated images by.
-
-`invert.latent_dims=[2,4,6,8,10,16,32,64]` trains (or reuses) one generator per latent size and
-writes `mse_vs_latent_dim.csv/png`, the paper's Assumption-1 figure.
+What it measures, where the summary is stored and how `invert.latent_dims` sweeps latent sizes:
+`spvt_rl.artifacts.assumption1`, which does the work.
 """
 
 from __future__ import annotations
