@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import csv
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -14,11 +14,7 @@ def write_history_csv(path: Path, history: Sequence[Mapping[str, Any]]) -> None:
         path.write_text("epoch\n")
         return
     keys = list(history[0])
-    with path.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=keys)
-        writer.writeheader()
-        for row in history:
-            writer.writerow({k: row.get(k) for k in keys})
+    _write_dicts(path, keys, ({k: row.get(k) for k in keys} for row in history))
 
 
 def write_rows_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
@@ -26,7 +22,10 @@ def write_rows_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> None:
     if not rows:
         path.write_text("")
         return
-    keys = list(rows[0])
+    _write_dicts(path, list(rows[0]), rows)
+
+
+def _write_dicts(path: Path, keys: list[str], rows: Iterable[Mapping[str, Any]]) -> None:
     with path.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=keys)
         writer.writeheader()
