@@ -27,11 +27,10 @@ from spvt_rl.tasks.render import (
     Scene,
     euler_matrices,
     look_frames,
-    sample_look,
     uniform,
 )
 from spvt_rl.tasks.scenes.mjcf import Mjcf
-from spvt_rl.tasks.scenes.path import N_SURFACE, lerp, pick
+from spvt_rl.tasks.scenes.path import N_SURFACE, lerp, pick, sample_view
 
 OBSTACLE = ((8.0, -2.5, 0.0), (10.0, 2.5, 6.0))  # (lower corner, upper corner) [m]
 HOUSE_COLOURS = [(0.9, 0.88, 0.8), (0.75, 0.6, 0.45), (0.6, 0.68, 0.75), (0.85, 0.75, 0.55)]
@@ -278,22 +277,7 @@ class NeighbourhoodScene(Scene):
 
     def sample_omega(self, n: int, generator: torch.Generator) -> dict[str, Tensor]:
         g = generator
-        look = sample_look(
-            n,
-            g,
-            sun_elevation=self.sun_elevation,
-            sun_intensity=self.sun_intensity,
-            ambient=self.ambient,
-            visibility=self.visibility,
-            sky_brightness=self.sky_brightness,
-        )
-        jitter = torch.cat(
-            [
-                uniform(n, -self.jitter_pos, self.jitter_pos, g, 3),
-                uniform(n, -self.jitter_rot, self.jitter_rot, g, 3),
-            ],
-            dim=1,
-        )
+        look, jitter = sample_view(self, n, g)
         return {
             **look,
             "jitter": jitter,

@@ -21,6 +21,7 @@ omega keys (all [n] unless noted), drawn by `PathScene.sample_omega`:
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import torch
@@ -48,6 +49,29 @@ def lerp(lo, hi, u):
 def pick(n_options: int, u: np.ndarray) -> np.ndarray:
     """Index in range(n_options) chosen by uniform draws u in [0, 1)."""
     return np.minimum((np.asarray(u) * n_options).astype(np.int64), n_options - 1)
+
+
+def sample_view(scene: Any, n: int, generator: torch.Generator) -> tuple[dict[str, Tensor], Tensor]:
+    """What every scene draws first for omega, in this order: the look (`sample_look` with the
+    scene's time-of-day ranges) and the camera jitter [n, 6] (position within +- `jitter_pos`,
+    then rotation within +- `jitter_rot`). `scene`: a `Scene` with those class attributes."""
+    look = sample_look(
+        n,
+        generator,
+        sun_elevation=scene.sun_elevation,
+        sun_intensity=scene.sun_intensity,
+        ambient=scene.ambient,
+        visibility=scene.visibility,
+        sky_brightness=scene.sky_brightness,
+    )
+    jitter = torch.cat(
+        [
+            uniform(n, -scene.jitter_pos, scene.jitter_pos, generator, 3),
+            uniform(n, -scene.jitter_rot, scene.jitter_rot, generator, 3),
+        ],
+        dim=1,
+    )
+    return look, jitter
 
 
 class PropSlot:
@@ -132,22 +156,7 @@ class PathScene(Scene):
     # ---- omega ---------------------------------------------------------------------------------
     def sample_omega(self, n: int, generator: torch.Generator) -> dict[str, Tensor]:
         g = generator
-        look = sample_look(
-            n,
-            g,
-            sun_elevation=self.sun_elevation,
-            sun_intensity=self.sun_intensity,
-            ambient=self.ambient,
-            visibility=self.visibility,
-            sky_brightness=self.sky_brightness,
-        )
-        jitter = torch.cat(
-            [
-                uniform(n, -self.jitter_pos, self.jitter_pos, g, 3),
-                uniform(n, -self.jitter_rot, self.jitter_rot, g, 3),
-            ],
-            dim=1,
-        )
+        look, jitter = sample_view(self, n, g)
         return {
             "progress": uniform(n, 0.0, self.wrap, g),
             **look,
