@@ -91,20 +91,6 @@ def controller_arch(cfg: DictConfig, task: Task) -> dict[str, Any]:
     }
 
 
-def imitation_data_config(cfg: DictConfig) -> DictConfig:
-    """The dataset config whose images the imitation anchor trains on.
-
-    From scratch: `data.n = pretrain.n` (the generator's own dataset when the sizes agree).
-    Fine-tuning (`pretrain.finetune_from`, the few-shot tasks): the task's own dataset.
-    """
-    if cfg.pretrain.get("finetune_from"):
-        return cfg
-    data_cfg = cfg.copy()
-    OmegaConf.set_struct(data_cfg, False)
-    OmegaConf.update(data_cfg, "data.n", int(cfg.pretrain.n), merge=True)
-    return data_cfg
-
-
 def _source_config(cfg: DictConfig) -> DictConfig | None:
     """Config of the anchor this one is fine-tuned from (`pretrain.finetune_from`), or None."""
     source = cfg.pretrain.get("finetune_from")
@@ -118,7 +104,10 @@ def anchor_stage(cfg: DictConfig) -> Stage:
     pre = to_container(cfg.pretrain)
     parts: list[Any] = [method, to_container(cfg.task), controller_arch(cfg, task), int(cfg.seed)]
     if method == "imitation":
-        parts += [{k: pre[k] for k in _IMITATION_KEYS}, ds.dataset_key(imitation_data_config(cfg))]
+        parts += [
+            {k: pre[k] for k in _IMITATION_KEYS},
+            ds.dataset_key(ds.imitation_data_config(cfg)),
+        ]
         source = _source_config(cfg)
         parts.append(anchor_stage(source).key if source is not None else None)
         if pre.get("project_latent"):
@@ -195,7 +184,7 @@ def _build_anchor(cfg: DictConfig, out: Path, resume: Path, log_dir: Path) -> No
 
 
 def _train_imitation(cfg, task, controller, rng, logger, resume, device):
-    data_cfg = imitation_data_config(cfg)
+    data_cfg = ds.imitation_data_config(cfg)
     images, states = ds.dataset_tensors(ds.ensure_dataset(data_cfg))
     targets = task.expert_output(states.float())
     if targets.ndim == 1:

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from torch import Tensor
 
@@ -553,3 +554,17 @@ def ensure_dataset(cfg, *, force: bool = False) -> ImageStateDataset:
     if dataset.task_name != task.name or dataset.image_shape != tuple(task.image_shape):
         raise DatasetError(f"{path} holds {dataset!r}, not a {task.name} dataset")
     return dataset
+
+
+def imitation_data_config(cfg: DictConfig) -> DictConfig:
+    """The dataset config whose images the imitation anchor trains on.
+
+    From scratch: `data.n = pretrain.n` (the generator's own dataset when the sizes agree).
+    Fine-tuning (`pretrain.finetune_from`, the few-shot tasks): the task's own dataset.
+    """
+    if cfg.pretrain.get("finetune_from"):
+        return cfg
+    data_cfg = cfg.copy()
+    OmegaConf.set_struct(data_cfg, False)
+    OmegaConf.update(data_cfg, "data.n", int(cfg.pretrain.n), merge=True)
+    return data_cfg

@@ -8,7 +8,6 @@ from typing import Any
 from omegaconf import DictConfig
 from torch import Tensor, nn
 
-from spvt_rl.artifacts.anchor import imitation_data_config
 from spvt_rl.config import to_container
 from spvt_rl.data import dataset as ds
 from spvt_rl.runtime import derived_seed
@@ -60,5 +59,5 @@ def perf_pairs(cfg: DictConfig, settings: SupervisedSettings) -> tuple[Tensor, T
     """`loss.perf_images=dataset`: the anchor's own (true image, state) pairs, else None."""
     if settings.perf_images != "dataset":
         return None
-    data = ds.ensure_dataset(imitation_data_config(cfg))
+    data = ds.ensure_dataset(ds.imitation_data_config(cfg))
     return ds.dataset_tensors(data)
