@@ -7,6 +7,7 @@ from __future__ import annotations
 import pytest
 from torch import nn
 
+from spvt_rl.artifacts import anchor as anchor_module
 from spvt_rl.artifacts.anchor import anchor_stage
 from spvt_rl.artifacts.generator import generator_stage
 from spvt_rl.artifacts.training import checkpoint_path
@@ -66,3 +67,14 @@ def test_display_settings_change_no_key(tmp_path):
     home, lane = str(tmp_path), ["task=lane"]
     for extra in ("gan.progress=false", "pretrain.progress=false", "train.resume=true"):
         assert changed(lane, extra, home) == set(), extra
+
+
+def test_the_latent_width_weight_keys_the_anchor_and_refuses_the_projection_beside_it(tmp_path):
+    base = ["task=lane", "generator=additive", f"home={tmp_path}"]
+    plain = anchor_stage(compose(base)).key
+    soft = anchor_stage(compose([*base, "pretrain.latent_width_weight=0.01"])).key
+    softer = anchor_stage(compose([*base, "pretrain.latent_width_weight=0.03"])).key
+    assert len({plain, soft, softer}) == 3
+    both = compose([*base, "pretrain.latent_width_weight=0.01", "pretrain.project_latent=true"])
+    with pytest.raises(ValueError, match="do not combine"):
+        anchor_module._latent_width_penalty(both, make_task(both.task))
