@@ -5,7 +5,8 @@
 * `assumption1`: the Assumption-1 inversion summary stored beside a generator;
 * `training`: where SPVT training keeps its resumable checkpoints;
 * `dataset`: the dataset stage (`spvt_rl.data.dataset`) described in a run directory;
-* `models`: the generator, anchor and controllers a command works on (shipped, files or stages).
+* `models`: the generator, anchor and controllers a command works on (shipped, files or stages);
+* `run_copy`: the summary files a stage command copies into its run directory.
 
 Stage keys hash the stage's own config and its upstream stages' keys, so a cache built by an
 earlier version of these modules keeps being reused. `publish_*` functions are the bodies of the

@@ -23,10 +23,11 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torch import Tensor, nn
 
 from spvt_rl.artifacts.generator import ensure_generator, generator_stage
+from spvt_rl.artifacts.run_copy import copy_into_run
 from spvt_rl.config import sibling_config, to_container
 from spvt_rl.data import dataset as ds
 from spvt_rl.loggers import close_logger, make_logger
@@ -341,12 +342,9 @@ def publish_anchor(cfg: DictConfig, out_dir: Path) -> Path | None:
         return None
     t0 = time.perf_counter()
     path = anchor_artifact(cfg, log_dir=out_dir)
-    for name in (ROLLOUT_FILE, ROLLOUT_MD, EPISODES_FILE, HISTORY_FILE, "info.json"):
-        if (path / name).is_file():
-            shutil.copy2(path / name, out_dir / name)
+    files = (ROLLOUT_FILE, ROLLOUT_MD, EPISODES_FILE, HISTORY_FILE, "info.json")
+    copy_into_run(path, out_dir, files, cfg)
     summary = json.loads((path / ROLLOUT_FILE).read_text())
-    (out_dir / "artifact.txt").write_text(f"{path}\n")
-    OmegaConf.save(cfg, out_dir / "config.yaml")
     print(
         f"[spvt-rl] anchor {task.name}: mean episode reward {summary['mean_reward']:.2f} over "
         f"{summary['episodes']} true-camera episodes, stayed safe in {summary['stayed_safe']}/"

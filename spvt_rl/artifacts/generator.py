@@ -24,9 +24,10 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torch import Tensor, nn
 
+from spvt_rl.artifacts.run_copy import copy_into_run
 from spvt_rl.config import sibling_config, to_container
 from spvt_rl.data import dataset as ds
 from spvt_rl.loggers import close_logger, log_scalars, make_logger
@@ -377,12 +378,8 @@ def publish_generator(cfg: DictConfig, out_dir: Path) -> Path:
         return out_dir
     t0 = time.perf_counter()
     path = generator_artifact(cfg, log_dir=out_dir)
-    for name in (METRICS_FILE, PREVIEW_FILE, HISTORY_FILE):
-        if (path / name).is_file():
-            shutil.copy2(path / name, out_dir / name)
+    copy_into_run(path, out_dir, (METRICS_FILE, PREVIEW_FILE, HISTORY_FILE), cfg)
     metrics = json.loads((path / METRICS_FILE).read_text())
-    (out_dir / "artifact.txt").write_text(f"{path}\n")
-    OmegaConf.save(cfg, out_dir / "config.yaml")
     print(
         f"[spvt-rl] generator {task.name}: held-out recon MSE {metrics['recon_mse']:.5f}, "
         f"best-of-{int(metrics['k'])} MSE {metrics['best_of_k_mse']:.5f}, mean-image baseline "
