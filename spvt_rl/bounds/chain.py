@@ -58,6 +58,10 @@ def _gamma(n: int) -> float:
 #: against the per-sample batched products of the variable form
 LAYERWISE_COST = 0.6
 
+#: the stable part of a layer is one dense GEMM when at least 1/DENSE_STABLE_SHARE of the
+#: previous layer's neurons are stable (measured: the dense product is ~9x faster per term)
+DENSE_STABLE_SHARE = 4
+
 
 @dataclass
 class Chain:
@@ -346,8 +350,10 @@ class ChainPath:
         WT = W.T  # [N_{k-1}, N_k]
         if s > 0:
             sig_s = torch.gather(sigma, 1, s_idx)  # 0 on padding slots
-            if PT_prev.shape[0] == 1:  # shared previous layer: scale W instead of gathering
-                # one 2-D GEMM (a broadcast batched matmul would copy W per sample)
+            if PT_prev.shape[0] == 1 or s * DENSE_STABLE_SHARE >= W.shape[1]:
+                # one 2-D GEMM with the shared W over every column, the others scaled by 0: a
+                # per-sample copy of W's stable rows and a batched product cost ~9x more
+                # unless few neurons are stable (same N_{k-1}-term sums as the budget assumes)
                 rows_prev = PT_prev.shape[1]
                 scaled = (PT_prev * sigma[:, None, :]).reshape(-1, PT_prev.shape[2])
                 stable = torch.mm(scaled, WT).reshape(-1, rows_prev, W.shape[0])

@@ -320,15 +320,17 @@ def next_box(
     return task.coupled_step_bounds(lo, hi, a_lo, a_hi, y_lo, y_hi)
 
 
-def _step(generator, controller, task, lo, hi, method, image_eps, coupled, split, opts):
-    """Action box and next state box of one step, on a grid of pieces when `split` asks."""
+def _step(generator, controller, task, lo, hi, method, image_eps, coupled, split, opts, module):
+    """Action box and next state box of one step, on a grid of pieces when `split` asks;
+    `module`: the composition built once per reach (None with image_eps > 0)."""
     widths, max_pieces = split
     n_boxes, owner = lo.shape[0], None
     if widths is not None:
         lo, hi, owner = split_boxes(lo, hi, widths, max_pieces)
     a_lo, a_hi, y_lo, y_hi = step_inputs(
-        generator, controller, task, lo, hi, method, image_eps, coupled=coupled, **opts
-    )
+        generator, controller, task, lo, hi, method, image_eps, coupled=coupled, module=module,
+        **opts,
+    )  # fmt: skip
     n_lo, n_hi = next_box(task, lo, hi, a_lo, a_hi, y_lo, y_hi)
     if owner is None:
         return a_lo, a_hi, n_lo, n_hi
@@ -405,6 +407,9 @@ def _reach(
     a_dim = task.action_dim
     a_nan = torch.full((batch, a_dim), float("nan"), dtype=lo.dtype, device=device)
     a_los, a_his = [], []
+    # one composition for all steps: its bound graph is traced once (a fused module fits its
+    # pixel offsets to each step's boxes in place)
+    module = perception_module(generator, controller, task.latent_bound) if image_eps == 0 else None
     for k in range(K):
         idx = active.nonzero(as_tuple=True)[0]
         if idx.numel() == 0:
@@ -418,8 +423,9 @@ def _reach(
             continue
         sub_lo, sub_hi = lo.index_select(0, idx), hi.index_select(0, idx)
         a_lo, a_hi, n_lo, n_hi = _step(
-            generator, controller, task, sub_lo, sub_hi, method, image_eps, coupled, split, opts
-        )
+            generator, controller, task, sub_lo, sub_hi, method, image_eps, coupled, split, opts,
+            module,
+        )  # fmt: skip
         ok = task.box_is_safe(n_lo, n_hi) & _finite_rows(n_lo, n_hi)
         lo, hi = lo.index_copy(0, idx, n_lo), hi.index_copy(0, idx, n_hi)
         a_los.append(a_nan.index_copy(0, idx, a_lo))

@@ -8,8 +8,12 @@ cross-check, then the report files (`spvt_rl.verify.report`).
 from __future__ import annotations
 
 import copy
+import multiprocessing
+import os
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +40,44 @@ def _chunks(n: int, size: int) -> list[slice]:
     return [slice(i, min(i + size, n)) for i in range(0, n, size)]
 
 
+def resolve_workers(workers: int | str | None, n_chunks: int, device: torch.device | str) -> int:
+    """Processes for the reach chunks: `auto` (or None) is one per torch thread on a CPU (two
+    single-thread processes bound small batches ~1.6x faster than one two-thread process,
+    whose small products barely use the second core), capped by the chunks and the cores;
+    always 1 on a GPU. An integer is taken as asked (at least 1)."""
+    if workers is None or str(workers).lower() == "auto":
+        if torch.device(device).type != "cpu":
+            return 1
+        return max(1, min(torch.get_num_threads(), n_chunks, os.cpu_count() or 1))
+    message = f"verify.workers must be an integer >= 1 or 'auto', got {workers!r}"
+    if isinstance(workers, bool) or (isinstance(workers, float) and not workers.is_integer()):
+        raise ValueError(message)
+    try:
+        count = int(workers)
+    except (TypeError, ValueError):
+        raise ValueError(message) from None
+    if count < 1:
+        raise ValueError(message)
+    return count
+
+
+@contextmanager
+def reach_pool(workers: int) -> Iterator[ProcessPoolExecutor | None]:
+    """`workers` spawned processes for reach chunks (None for one: work stays in this process),
+    with torch's threads shared out among them. Spawned, not forked: a forked child of a
+    process that has run OpenMP regions may hang. Each child imports the package once (~7 s
+    here), so one pool serves all controllers of a run."""
+    if workers <= 1:
+        yield None
+        return
+    threads = max(1, torch.get_num_threads() // workers)
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(
+        workers, mp_context=context, initializer=torch.set_num_threads, initargs=(threads,)
+    ) as pool:
+        yield pool
+
+
 def verify_controller(
     generator: nn.Module,
     controller: nn.Module,
@@ -51,10 +93,17 @@ def verify_controller(
     desc: str = "reach",
     coupled: bool = True,
     reach_options: Mapping[str, Any] | None = None,
+    pool: ProcessPoolExecutor | None = None,
 ) -> np.ndarray:
     """Verified-step counts [N] for point initial states (models already in dtype/device);
-    `reach_options` go to `reach` (split_widths, max_pieces)."""
+    `reach_options` go to `reach` (split_widths, max_pieces). With a `pool` (`reach_pool`)
+    and a CPU batch the chunks run in its processes; every chunk's counts are the same as in
+    this process (same arithmetic, same order within a chunk)."""
     chunks = _chunks(states.shape[0], chunk_size)
+    options = {**dict(reach_options or {}), **dict(bound_options or {})}
+    if pool is not None and len(chunks) > 1 and states.device.type == "cpu":
+        job = (generator, controller, task, K, method, image_eps, coupled, options)
+        return _verify_in_pool(pool, job, [states[sl] for sl in chunks], progress, desc)
     steps = []
     with tqdm(total=len(chunks) * K, desc=desc, unit="step", disable=not progress) as bar:
         for i, sl in enumerate(chunks):
@@ -62,11 +111,33 @@ def verify_controller(
             s = states[sl]
             result = reach(
                 generator, controller, task, s, s, K, method, image_eps, coupled=coupled,
-                on_step=lambda _k: bar.update(1), **dict(reach_options or {}),
-                **dict(bound_options or {}),
+                on_step=lambda _k: bar.update(1), **options,
             )  # fmt: skip
             steps.append(result.verified_steps.cpu())
     return torch.cat(steps).numpy()
+
+
+def _reach_chunk(job: tuple, s: Tensor) -> np.ndarray:
+    """One chunk's verified-step counts (in a pool process)."""
+    generator, controller, task, K, method, image_eps, coupled, options = job
+    result = reach(
+        generator, controller, task, s, s, K, method, image_eps, coupled=coupled, **options
+    )
+    return result.verified_steps.numpy()
+
+
+def _verify_in_pool(
+    pool: ProcessPoolExecutor, job: tuple, parts: list[Tensor], progress: bool, desc: str
+) -> np.ndarray:
+    """`_reach_chunk` on every part in the pool; the bar advances per finished chunk."""
+    K = job[3]
+    out: list[np.ndarray | None] = [None] * len(parts)
+    with tqdm(total=len(parts) * K, desc=desc, unit="step", disable=not progress) as bar:
+        futures = {pool.submit(_reach_chunk, job, part): i for i, part in enumerate(parts)}
+        for future in as_completed(futures):
+            out[futures[future]] = future.result()
+            bar.update(K)
+    return np.concatenate(out)
 
 
 def falsify_controller(
@@ -113,13 +184,15 @@ def run_spv(
     settings: Mapping[str, Any] | None = None,
     coupled: bool = True,
     reach_options: Mapping[str, Any] | None = None,
+    workers: int | str | None = 1,
 ) -> dict[str, ControllerSPV]:
     """SPV of every controller on the same SI initial states [N, state_dim]; writes
     spv_steps.csv, spv_curve.csv, spv_curve.png, summary.md and spv_summary.json into `out_dir`
     (when given). Beside each controller's counts: the run's dynamics-only counts (any action,
     `spvt_rl.verify.vacuity`) and the CROWN / sampled action widths at the states.
 
-    `reach_options` go to `reach` (split_widths, max_pieces). `falsify_options=None` uses the
+    `reach_options` go to `reach` (split_widths, max_pieces); `workers` processes share the
+    reach chunks (`resolve_workers`: `auto` is one per torch thread on a CPU). `falsify_options=None` uses the
     defaults; `{"enabled": False}` skips falsification. Raises
     `SoundnessError` (after writing the files) if a verified state is falsified.
     """
@@ -137,37 +210,41 @@ def run_spv(
     if isinstance(search_dtype, str):
         search_dtype = resolve_dtype(search_dtype)
     gen = _prepare(generator, dtype, device)
+    n_workers = resolve_workers(workers, len(_chunks(states.shape[0], chunk_size)), device)
     t_dyn = time.perf_counter()
     dyn_steps = dynamics_only_steps(task, states, K, reach_options)
     t_dyn = time.perf_counter() - t_dyn
     results: dict[str, ControllerSPV] = {}
     errors: list[str] = []
-    for name, controller in controllers.items():
-        ctrl = _prepare(controller, dtype, device)
-        t0, c0 = time.perf_counter(), time.process_time()
-        steps = verify_controller(
-            gen, ctrl, task, states, K, method, image_eps=image_eps, chunk_size=chunk_size,
-            bound_options=bound_options, progress=progress, desc=f"reach {name}",
-            coupled=coupled, reach_options=reach_options,
-        )  # fmt: skip
-        seconds = {"reach": time.perf_counter() - t0, "reach CPU": time.process_time() - c0}
-        t0 = time.perf_counter()
-        widths = action_widths(
-            gen, ctrl, task, states, method, image_eps=image_eps, chunk_size=chunk_size,
-            bound_options=bound_options, seed=seed,
-        )  # fmt: skip
-        seconds["action widths"] = time.perf_counter() - t0
-        first_unsafe = None
-        if do_falsify:
-            t1, c1 = time.perf_counter(), time.process_time()
-            first_unsafe = falsify_controller(
-                gen, ctrl, task, states, K, chunk_size=falsify_chunk, seed=seed, progress=progress,
-                desc=f"falsify {name}", search_dtype=search_dtype, **fopts,
+    with reach_pool(n_workers) as pool:
+        for name, controller in controllers.items():
+            ctrl = _prepare(controller, dtype, device)
+            t0, c0 = time.perf_counter(), time.process_time()
+            steps = verify_controller(
+                gen, ctrl, task, states, K, method, image_eps=image_eps, chunk_size=chunk_size,
+                bound_options=bound_options, progress=progress, desc=f"reach {name}",
+                coupled=coupled, reach_options=reach_options, pool=pool,
             )  # fmt: skip
-            seconds["falsify"] = time.perf_counter() - t1
-            seconds["falsify CPU"] = time.process_time() - c1
-            errors += _soundness_errors(name, steps, dyn_steps, first_unsafe)
-        results[name] = ControllerSPV(steps, first_unsafe, seconds, dyn_steps, widths)
+            seconds = {"reach": time.perf_counter() - t0}
+            if pool is None:  # (the pool's processes' CPU time is not this process's)
+                seconds["reach CPU"] = time.process_time() - c0
+            t0 = time.perf_counter()
+            widths = action_widths(
+                gen, ctrl, task, states, method, image_eps=image_eps, chunk_size=chunk_size,
+                bound_options=bound_options, seed=seed,
+            )  # fmt: skip
+            seconds["action widths"] = time.perf_counter() - t0
+            first_unsafe = None
+            if do_falsify:
+                t1, c1 = time.perf_counter(), time.process_time()
+                first_unsafe = falsify_controller(
+                    gen, ctrl, task, states, K, chunk_size=falsify_chunk, seed=seed, progress=progress,
+                    desc=f"falsify {name}", search_dtype=search_dtype, **fopts,
+                )  # fmt: skip
+                seconds["falsify"] = time.perf_counter() - t1
+                seconds["falsify CPU"] = time.process_time() - c1
+                errors += _soundness_errors(name, steps, dyn_steps, first_unsafe)
+            results[name] = ControllerSPV(steps, first_unsafe, seconds, dyn_steps, widths)
     if out_dir is not None:
         info = {
             "task": task.name,
@@ -181,6 +258,7 @@ def run_spv(
             "dynamics-only reach": f"any action in [-1, 1], interval step, {t_dyn:.2f} s",
             "dtype": str(dtype).replace("torch.", ""),
             "device": str(device),
+            "reach processes": n_workers,
             "latent box": f"[-{task.latent_bound}, {task.latent_bound}]^{task.latent_dim}",
             **dict(settings or {}),
         }

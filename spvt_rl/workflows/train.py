@@ -159,7 +159,7 @@ def run_training(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
             falsify_options=to_container(cfg.verify.get("falsify")) or {},
             seed=int(cfg.verify.seed), progress=bool(cfg.verify.get("progress", True)),
             coupled=bool(cfg.verify.get("coupled_step", True)),
-            reach_options=reach_options(cfg.verify),
+            reach_options=reach_options(cfg.verify), workers=cfg.verify.get("workers", "auto"),
             settings={
                 "initial states": spv_source,
                 "training": f"{cfg.trainer.kind}, {trainer.describe()}",

@@ -70,6 +70,7 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
         progress=bool(vcfg.get("progress", True)),
         coupled=bool(vcfg.get("coupled_step", True)),
         reach_options=reach_options(vcfg),
+        workers=vcfg.get("workers", "auto"),
         settings={
             "initial states": source,
             "controllers": ", ".join(controllers),
