@@ -77,7 +77,8 @@ class SafetyLoss(LossModule):
         weight: factor on `loss_safety` (lambda_2).
         bound_options: extra keyword arguments for `compute_bounds`.
         skip_saturated: no more bound passes for a sample once its action box is [-1, 1]
-            (speed; see `reach_bounds`).
+            (speed; see `reach_bounds`). The defaults of `bounds` and `skip_saturated` are
+            those of `conf/config.yaml: loss`.
         coupled: step with the task's coupled step bounds where it has them (as
             `spvt_rl.verify.reach.reach` does); False: the action box alone.
     """
@@ -99,11 +100,11 @@ class SafetyLoss(LossModule):
         task: Task,
         *,
         horizon: int = 10,
-        bounds: str = "crown-ibp",
+        bounds: str = "crown",
         image_eps: float = 0.0,
         weight: float = 1.0,
         bound_options: Mapping[str, Any] | None = None,
-        skip_saturated: bool = False,
+        skip_saturated: bool = True,
         coupled: bool = True,
     ) -> None:
         super().__init__()

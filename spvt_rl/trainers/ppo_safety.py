@@ -71,7 +71,7 @@ class PPOSafetySettings:
     bounds: str = "crown"
     image_eps: float = 0.0
     reward_target: float = 0.9
-    skip_saturated: bool = False
+    skip_saturated: bool = True
     coupled_step: bool = True
     progress: bool = True
 

@@ -41,7 +41,7 @@ PERF_IMAGES = ("generator", "dataset")
 
 @dataclass
 class SupervisedSettings:
-    """Hyperparameters of supervised SPVT (defaults: the paper's table)."""
+    """Hyperparameters of supervised SPVT (defaults: the paper's table, as in `conf/`)."""
 
     epochs: int = 100
     batch_size: int = 256
@@ -54,9 +54,9 @@ class SupervisedSettings:
     lambda_safety: float = 1.0
     perf_target: str = "expert"
     perf_images: str = "generator"
-    bounds: str = "crown-ibp"
+    bounds: str = "crown"
     image_eps: float = 0.0
-    skip_saturated: bool = False
+    skip_saturated: bool = True
     coupled_step: bool = True
     project_latent: bool = False
     progress: bool = True
