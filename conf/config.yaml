@@ -68,7 +68,8 @@ loss:
   perf_target: expert      # imitation target: expert (task.expert_output) | anchor
   perf_images: generator   # L_perf's images: generator (g(z, s), fresh z) | dataset (the true
                            # (image, state) pairs the anchor imitated; needs the task's dataset)
-  bound_options: {}        # extra compute_bounds options inside the loss
+  bound_options:           # extra compute_bounds options inside the loss
+    crown_max_neurons: ${oc.select:task.crown_max_neurons,null}   # the task's cap (drone: 16)
   skip_saturated: true     # no more bound passes once a sample's action box is [-1, 1] (speed)
   coupled_step: true       # bicycle tasks: bound the heading update with the steering it gets
                            # (false: the action box alone, the paper's recipe); see verify

@@ -31,6 +31,17 @@ def cache_home(home: str | os.PathLike) -> Path:
     return Path(os.path.expandvars(os.path.expanduser(str(home)))).resolve()
 
 
+#: task keys that only set how bounds are computed: they key no data, generator or anchor (the
+#: training stage sees them through `loss.bound_options`)
+BOUND_ONLY_TASK_KEYS = ("crown_max_neurons",)
+
+
+def task_key(task_cfg: Any) -> dict[str, Any]:
+    """The task config as a stage-key part: without `BOUND_ONLY_TASK_KEYS`."""
+    values = to_container(task_cfg) or {}
+    return {k: v for k, v in values.items() if k not in BOUND_ONLY_TASK_KEYS}
+
+
 def stage_key(*parts: Any) -> str:
     """Stable short hash of JSON-serialisable config parts (OmegaConf nodes are resolved)."""
     payload = json.dumps([to_container(p) for p in parts], sort_keys=True, default=str)

@@ -5,6 +5,10 @@ defaults:
   - override /generator@_global_.generator: cnn
   - override /trainer@_global_.trainer: ppo
 name: drone
+# CROWN intermediate bounds only for layers with at most this many unstable neurons; wider
+# layers (the 64x64 generator's convolutions, thousands of neurons) keep their IBP bounds
+# (sound, and what full CROWN there would cost: minutes per sample)
+crown_max_neurons: 16
 data_n: 20000
 params:
   hover: [0.0, 0.0, 2.5]            # hover point [m]; the obstacle is 8 m ahead (+x)

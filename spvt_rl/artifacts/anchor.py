@@ -43,7 +43,7 @@ from spvt_rl.reports.anchor import (
 )
 from spvt_rl.reports.tables import write_rows_csv
 from spvt_rl.runtime import make_generator, resolve_device, seed_everything, torch_threads
-from spvt_rl.stages import Stage, make_stage
+from spvt_rl.stages import Stage, make_stage, task_key
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
 from spvt_rl.tasks.env import make_task_env
@@ -103,7 +103,7 @@ def anchor_stage(cfg: DictConfig) -> Stage:
     task = make_task(cfg.task)
     method = anchor_method(cfg, task)
     pre = to_container(cfg.pretrain)
-    parts: list[Any] = [method, to_container(cfg.task), controller_arch(cfg, task), int(cfg.seed)]
+    parts: list[Any] = [method, task_key(cfg.task), controller_arch(cfg, task), int(cfg.seed)]
     if method == "imitation":
         parts += [
             {k: pre[k] for k in _IMITATION_KEYS},

@@ -37,7 +37,7 @@ from spvt_rl.models.init import init_generator_
 from spvt_rl.reports.generator import save_preview
 from spvt_rl.reports.tables import write_history_csv
 from spvt_rl.runtime import make_generator, resolve_device, seed_everything, torch_threads
-from spvt_rl.stages import Stage, make_stage
+from spvt_rl.stages import Stage, make_stage, task_key
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.gan import CGANTrainer, GANSettings, heldout_metrics
@@ -173,7 +173,7 @@ def generator_stage(cfg: DictConfig, latent_dim: int | None = None) -> Stage:
         task.name,
         "generator",
         ds.dataset_key(cfg),
-        to_container(cfg.task),
+        task_key(cfg.task),
         {k: v for k, v in to_container(cfg.generator).items() if k != "quick"},  # preset sizes
         gan,
         resolve_latent_dim(cfg, task, latent_dim),

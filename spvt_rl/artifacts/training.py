@@ -13,7 +13,7 @@ from omegaconf import DictConfig
 from torch import nn
 
 from spvt_rl.config import to_container
-from spvt_rl.stages import make_stage
+from spvt_rl.stages import make_stage, task_key
 from spvt_rl.tasks.base import Task
 
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -34,7 +34,7 @@ def checkpoint_path(cfg: DictConfig, task: Task, generator: nn.Module, anchor: n
     """Config-keyed checkpoint location in the stage cache (stable across run directories)."""
     train = {k: v for k, v in (to_container(cfg.train) or {}).items() if k not in _NOT_IN_KEY}
     parts = [
-        to_container(cfg.task), train, to_container(cfg.trainer), to_container(cfg.loss),
+        task_key(cfg.task), train, to_container(cfg.trainer), to_container(cfg.loss),
         to_container(cfg.adaptive), to_container(cfg.curriculum), int(cfg.seed),
         _identity(generator, task), _identity(anchor, task),
     ]  # fmt: skip

@@ -41,7 +41,7 @@ from tensordict import TensorDict
 from torch import Tensor
 
 from spvt_rl.config import to_container
-from spvt_rl.stages import Stage, make_stage
+from spvt_rl.stages import Stage, make_stage, task_key
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
 
@@ -516,7 +516,7 @@ def dataset_stage(cfg) -> Stage:
         key.update(n=None, path=str(folder), fingerprint=_folder_fingerprint(folder))
     else:
         key.update(n=int(data["n"]), path=None)
-    task_cfg = to_container(cfg.task)
+    task_cfg = task_key(cfg.task)
     return make_stage(cfg.home, str(task_cfg["name"]), "dataset", task_cfg, key, int(cfg.seed))
 
 

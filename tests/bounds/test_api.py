@@ -6,12 +6,11 @@ from __future__ import annotations
 import pytest
 import torch
 import torch.nn.functional as F
-from omegaconf import OmegaConf
 
 from spvt_rl.bounds import compute_bounds
 from spvt_rl.bounds.ops.linear import Conv2dOp, ConvTranspose2dOp, DenseOp, ScaleOp
 from spvt_rl.bounds.ops.structure import ConcatOp, ReshapeOp, SumOp
-from spvt_rl.config import config_dir
+from spvt_rl.config import compose_with, to_container
 from tests.bounds.nets import build, random_boxes
 
 D = torch.float64
@@ -92,7 +91,8 @@ def test_bound_configs_name_their_method_and_options():
         ("crown_ibp", "crown-ibp"),
         ("alpha_crown", "alpha-crown"),
     ]:
-        cfg = OmegaConf.to_container(OmegaConf.load(config_dir() / "bounds" / f"{name}.yaml"))
+        # composed, not read raw: a bounds file may read the task's values (crown_max_neurons)
+        cfg = to_container(compose_with({"bounds": name}, {}).bounds)
         method_name = cfg.pop("method")
         assert method_name == method
         x = torch.zeros(1, 3, dtype=D)

@@ -60,8 +60,10 @@ def test_float32_rows_end_to_end_close_to_float64_and_contain_samples(family, se
         lb64, ub64 = compute_bounds(net, lo, hi, "crown", intersect=False)
         lb32, ub32 = compute_bounds(net, lo, hi, "crown", intersect=False, row_precision="float32")
     assert lb32.dtype == torch.float64
-    width = (ub64 - lb64).clamp(min=1e-6)
-    # a rounding budget, not a different method (relaxations move only by the budget)
+    # a rounding budget, not a different method (relaxations move only by the budget); the
+    # float32 budget is absolute (about 2^-24 x the sums of |terms|, ~1e-6 here), so the floor
+    # keeps near-point outputs (seed 7638 of two_input: width 4e-14) from dividing by ~0
+    width = (ub64 - lb64).clamp(min=1e-3)
     assert float(((lb64 - lb32).abs() / width).max()) < 1e-2
     assert float(((ub32 - ub64).abs() / width).max()) < 1e-2
     gen = torch.Generator().manual_seed(seed)

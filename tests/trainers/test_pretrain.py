@@ -118,3 +118,23 @@ def test_latent_invariant_anchor_with_the_additive_generator(home, tmp_path):
     with torch.no_grad():
         a = torch.stack([anchor(generator(torch.rand(3, 10) * 2 - 1, s)) for _ in range(16)])
     assert float(a.max(0).values.sub(a.min(0).values).max()) < 1e-4
+
+
+def test_drone_spvt_smoke_trains_end_to_end(home, tmp_path):
+    """The design card's `python -m spvt_rl.train task=drone preset=smoke` (a smaller final
+    SPV): PPO + safety on the CNN generator, then SPV of both controllers.
+    The task's CROWN cap keeps the 64x64 convolutions' layers at IBP in the loss and verify."""
+    from spvt_rl.train import run as train
+
+    cfg = compose(
+        ["task=drone", "preset=smoke", f"home={home}", "train.progress=false",
+         "verify.progress=false", "verify.n=6", "verify.chunk_size=6", "verify.k_max=5"]
+    )  # fmt: skip
+    assert cfg.loss.bound_options.crown_max_neurons == cfg.bounds.crown_max_neurons == 16
+    results = train(cfg, tmp_path / "run")
+    assert set(results["controllers"]) == {"anchor", "spvt"}
+    history = json.loads((tmp_path / "run" / "training.json").read_text())["history"]
+    assert len(history) == cfg.train.total_steps // cfg.train.frames_per_batch
+    assert all(h["safety"] > 0 for h in history)  # the safety loss took part in every update
+    for row in results["controllers"].values():
+        assert 0.0 <= row["verified_K5"] <= 1.0
