@@ -112,7 +112,7 @@ verify:
   progress: true
   threads: null            # torch.set_num_threads for this command (null: torch's default)
   workers: auto            # processes sharing the reach chunks (auto: one per torch thread on a
-                           # CPU, each with one thread: ~1.6x faster on 2 cores; 1 on a GPU)
+                           # CPU, each with one thread: ~1.4x faster on 2 cores; 1 on a GPU)
   falsify:
     enabled: true
     samples: 8             # random latent sequences per state (half of them box corners)

@@ -11,7 +11,7 @@ import copy
 import multiprocessing
 import os
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from pathlib import Path
@@ -41,9 +41,10 @@ def _chunks(n: int, size: int) -> list[slice]:
 
 
 def resolve_workers(workers: int | str | None, n_chunks: int, device: torch.device | str) -> int:
-    """Processes for the reach chunks: `auto` (or None) is one per torch thread on a CPU (two
-    single-thread processes bound small batches ~1.6x faster than one two-thread process,
-    whose small products barely use the second core), capped by the chunks and the cores;
+    """Processes for the reach chunks: `auto` (or None) is one per torch thread on a CPU (on
+    2 cores, two single-thread processes bound lane-sized batches ~1.4x faster than one
+    two-thread process, whose small products barely use the second core), capped by the
+    chunks and the cores;
     always 1 on a GPU. An integer is taken as asked (at least 1)."""
     if workers is None or str(workers).lower() == "auto":
         if torch.device(device).type != "cpu":
@@ -101,29 +102,25 @@ def verify_controller(
     this process (same arithmetic, same order within a chunk)."""
     chunks = _chunks(states.shape[0], chunk_size)
     options = {**dict(reach_options or {}), **dict(bound_options or {})}
+    job = (generator, controller, task, K, method, image_eps, coupled, options)
     if pool is not None and len(chunks) > 1 and states.device.type == "cpu":
-        job = (generator, controller, task, K, method, image_eps, coupled, options)
         return _verify_in_pool(pool, job, [states[sl] for sl in chunks], progress, desc)
     steps = []
     with tqdm(total=len(chunks) * K, desc=desc, unit="step", disable=not progress) as bar:
         for i, sl in enumerate(chunks):
             bar.set_postfix(chunk=f"{i + 1}/{len(chunks)}")
-            s = states[sl]
-            result = reach(
-                generator, controller, task, s, s, K, method, image_eps, coupled=coupled,
-                on_step=lambda _k: bar.update(1), **options,
-            )  # fmt: skip
-            steps.append(result.verified_steps.cpu())
-    return torch.cat(steps).numpy()
+            steps.append(_reach_chunk(job, states[sl], on_step=lambda _k: bar.update(1)))
+    return np.concatenate(steps)
 
 
-def _reach_chunk(job: tuple, s: Tensor) -> np.ndarray:
-    """One chunk's verified-step counts (in a pool process)."""
+def _reach_chunk(job: tuple, s: Tensor, on_step: Callable[[int], None] | None = None) -> np.ndarray:
+    """One chunk's verified-step counts (here or in a pool process)."""
     generator, controller, task, K, method, image_eps, coupled, options = job
     result = reach(
-        generator, controller, task, s, s, K, method, image_eps, coupled=coupled, **options
-    )
-    return result.verified_steps.numpy()
+        generator, controller, task, s, s, K, method, image_eps, coupled=coupled,
+        on_step=on_step, **options,
+    )  # fmt: skip
+    return result.verified_steps.cpu().numpy()
 
 
 def _verify_in_pool(
@@ -192,8 +189,8 @@ def run_spv(
     `spvt_rl.verify.vacuity`) and the CROWN / sampled action widths at the states.
 
     `reach_options` go to `reach` (split_widths, max_pieces); `workers` processes share the
-    reach chunks (`resolve_workers`: `auto` is one per torch thread on a CPU). `falsify_options=None` uses the
-    defaults; `{"enabled": False}` skips falsification. Raises
+    reach chunks (`resolve_workers`: `auto` is one per torch thread on a CPU).
+    `falsify_options=None` uses the defaults; `{"enabled": False}` skips falsification. Raises
     `SoundnessError` (after writing the files) if a verified state is falsified.
     """
     if not controllers:
