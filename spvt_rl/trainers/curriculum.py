@@ -67,6 +67,11 @@ class Curriculum:
             return ((0, ks[0]),)
         # the final K starts at the end of the ramp (an epoch that is actually trained)
         ramp = self.ramp_fraction * (self.total - 1)
+        # more horizons than ramp epochs: evenly spaced ones, so K rises over the whole ramp
+        # (4 -> 40 in 8 epochs: 4, 13, 22, 31, 40) instead of one per epoch and a jump at the end
+        n_stages = min(len(ks), max(2, round(ramp) + 1))
+        if n_stages < len(ks):
+            ks = [ks[round(j * (len(ks) - 1) / (n_stages - 1))] for j in range(n_stages)]
         stages: list[tuple[int, int]] = []
         for i, k in enumerate(ks):
             start = round(i * ramp / (len(ks) - 1))

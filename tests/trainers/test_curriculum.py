@@ -29,6 +29,13 @@ def test_short_runs_skip_stages_but_end_at_final_k():
     assert cur.k_at(0) == 4 and cur.k_at(1) == 10 and cur.final_k == 10
 
 
+def test_a_long_ramp_in_few_epochs_rises_evenly():
+    cur = Curriculum(total=8, k_start=4, k_end=40, ramp_fraction=0.5)
+    ks = [cur.k_at(e) for e in range(8)]
+    assert ks == [4, 13, 22, 31, 40, 40, 40, 40]  # not 4, 5, ..., 10 and a jump to 40
+    assert cur.final_k == 40
+
+
 def test_explicit_schedule_and_bad_input():
     cur = Curriculum(total=10, schedule=((0, 3), (4, 6), (8, 12)))
     assert [cur.k_at(e) for e in (0, 3, 4, 7, 8, 9)] == [3, 3, 6, 6, 12, 12]
