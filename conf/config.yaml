@@ -3,7 +3,7 @@
 # the sections below configure one stage each. Presets (smoke, quick, paper) override sizes.
 defaults:
   - _self_
-  - generator: mlp
+  - generator: additive   # the verification-friendly cGAN (mlp: the paper's; cnn: drone)
   - controller: mlp
   - bounds: crown
   - trainer: supervised
@@ -65,9 +65,11 @@ loss:
   bounds: crown            # bound method inside the safety loss: crown | crown-ibp | ibp | alpha-crown
   lambda_perf: 0.25        # lambda_1 (paper: 0.25)
   lambda_safety: 1.0       # lambda_2 (paper: 1.0)
-  perf_target: expert      # imitation target: expert (task.expert_output) | anchor
-  perf_images: generator   # L_perf's images: generator (g(z, s), fresh z) | dataset (the true
-                           # (image, state) pairs the anchor imitated; needs the task's dataset)
+  perf_target: anchor      # L_perf's target: anchor (the paper: keep the anchor's behaviour) |
+                           # expert (task.expert_output)
+  perf_images: auto        # L_perf's images: generator (g(z, s), fresh z) | dataset (the true
+                           # (image, state) pairs the anchor imitated; needs the task's dataset) |
+                           # auto: dataset where the task has a camera or data.source=folder
   bound_options:           # extra compute_bounds options inside the loss
     crown_max_neurons: ${oc.select:task.crown_max_neurons,null}   # the task's cap (drone: 16)
   skip_saturated: true     # no more bound passes once a sample's action box is [-1, 1] (speed)
@@ -174,8 +176,10 @@ pretrain:
   finetune_from: ${oc.select:task.generator_finetune_from,null}   # minicity: start from lane's anchor
   project_latent: false    # generator=additive only: imitation with the first layer kept orthogonal
                            # to the generator's latent directions (a latent-invariant controller)
-  latent_width_weight: 0.0 # generator=additive only: imitation MSE + this x the first layer's
-                           # pre-activation width over the latent box (soft invariance; 0: off)
+  latent_width_weight: ${oc.select:generator.anchor.latent_width_weight,0.0}
+                           # generator=additive only: imitation MSE + this x the first layer's
+                           # pre-activation width over the latent box (soft invariance; 0: off;
+                           # additive: 0.03, from the generator's `anchor` recipe)
   rollout_episodes: 20     # closed-loop summary on the true camera
   rollout_steps: 200
   threads: null            # torch CPU threads while this stage trains (null: torch's default)

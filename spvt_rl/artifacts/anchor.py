@@ -113,10 +113,10 @@ def anchor_stage(cfg: DictConfig) -> Stage:
         parts.append(anchor_stage(source).key if source is not None else None)
         if pre.get("project_latent"):
             parts.append({"project_latent": generator_stage(cfg).key})
-        if float(pre.get("latent_width_weight") or 0.0) > 0:
+        if _latent_width_weight(cfg) > 0:
             parts.append(
                 {
-                    "latent_width_weight": float(pre["latent_width_weight"]),
+                    "latent_width_weight": _latent_width_weight(cfg),
                     "generator": generator_stage(cfg).key,
                 }
             )
@@ -247,16 +247,22 @@ def _latent_projection(cfg: DictConfig, controller: nn.Module) -> LatentProjecti
     return projection
 
 
+def _latent_width_weight(cfg: DictConfig) -> float:
+    """`pretrain.latent_width_weight`, or 0 under `pretrain.project_latent` (the projection makes
+    the latent width exactly zero, so the term would add nothing)."""
+    if cfg.pretrain.get("project_latent"):
+        return 0.0
+    weight = float(cfg.pretrain.get("latent_width_weight") or 0.0)
+    if weight < 0:
+        raise ValueError(f"pretrain.latent_width_weight must be >= 0, got {weight}")
+    return weight
+
+
 def _latent_width_penalty(cfg: DictConfig, task: Task) -> LatentWidthPenalty | None:
     """`pretrain.latent_width_weight` > 0: the soft latent invariance of the cached generator."""
-    weight = float(cfg.pretrain.get("latent_width_weight") or 0.0)
+    weight = _latent_width_weight(cfg)
     if weight == 0:
         return None
-    if cfg.pretrain.get("project_latent"):
-        raise ValueError(
-            "pretrain.latent_width_weight and pretrain.project_latent=true do not combine: the "
-            "projection already makes the latent width zero"
-        )
     penalty = LatentWidthPenalty(ensure_generator(cfg), task.latent_bound, weight)
     print(f"[spvt-rl] anchor: imitation + {weight:g} x the first layer's latent width")
     return penalty

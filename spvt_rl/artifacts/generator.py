@@ -162,6 +162,10 @@ def _source_config(cfg: DictConfig) -> DictConfig | None:
     return sibling_config(cfg, str(source)) if source else None
 
 
+#: generator config entries that configure other stages, not the generator's own training
+_NOT_GENERATOR_KEYS = ("quick", "anchor")
+
+
 def generator_stage(cfg: DictConfig, latent_dim: int | None = None) -> Stage:
     """The cached stage of the configured generator (latent_dim overrides the config's)."""
     task = make_task(cfg.task)
@@ -174,7 +178,8 @@ def generator_stage(cfg: DictConfig, latent_dim: int | None = None) -> Stage:
         "generator",
         ds.dataset_key(cfg),
         task_key(cfg.task),
-        {k: v for k, v in to_container(cfg.generator).items() if k != "quick"},  # preset sizes
+        # not the preset sizes (`quick`) or the anchor recipe that goes with it (`anchor`)
+        {k: v for k, v in to_container(cfg.generator).items() if k not in _NOT_GENERATOR_KEYS},
         gan,
         resolve_latent_dim(cfg, task, latent_dim),
         int(cfg.seed),

@@ -12,6 +12,7 @@ from spvt_rl.config import to_container
 from spvt_rl.data import dataset as ds
 from spvt_rl.runtime import derived_seed
 from spvt_rl.tasks.base import Task
+from spvt_rl.tasks.rollout import has_camera
 from spvt_rl.trainers.curriculum import Curriculum
 from spvt_rl.trainers.ppo_safety import PPOSafetySPVT
 from spvt_rl.trainers.supervised import AdaptiveSettings, SupervisedSettings, SupervisedSPVT
@@ -45,7 +46,7 @@ def build_trainer(
             task, generator, anchor, settings,
             AdaptiveSettings.from_mapping(to_container(cfg.adaptive)), curriculum, draw,
             seed=derived_seed(int(cfg.seed), "spvt-train"), checkpoint=checkpoint,
-            logger=logger, bound_options=bound_options, perf_data=perf_pairs(cfg, settings),
+            logger=logger, bound_options=bound_options, perf_data=perf_pairs(cfg, task, settings),
         )  # fmt: skip
     if kind == "ppo":
         return PPOSafetySPVT.from_config(
@@ -55,9 +56,14 @@ def build_trainer(
     raise ValueError(f"unknown trainer.kind {kind!r}; choose supervised or ppo")
 
 
-def perf_pairs(cfg: DictConfig, settings: SupervisedSettings) -> tuple[Tensor, Tensor] | None:
-    """`loss.perf_images=dataset`: the anchor's own (true image, state) pairs, else None."""
-    if settings.perf_images != "dataset":
+def perf_pairs(cfg: DictConfig, task: Task, settings: SupervisedSettings) -> tuple[Tensor, Tensor] | None:
+    """`loss.perf_images=dataset`: the anchor's own (true image, state) pairs, else None; `auto`:
+    the pairs where the task has true images (a camera, or `data.source=folder`)."""
+    if settings.perf_images == "generator":
+        return None
+    if settings.perf_images == "auto" and not (
+        has_camera(task) or str(cfg.data.source) == "folder"
+    ):
         return None
     data = ds.ensure_dataset(ds.imitation_data_config(cfg))
     return ds.dataset_tensors(data)

@@ -36,7 +36,7 @@ from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.curriculum import Curriculum
 
 StateDraw = Callable[[int, torch.Generator], torch.Tensor]
-PERF_IMAGES = ("generator", "dataset")
+PERF_IMAGES = ("generator", "dataset", "auto")
 
 
 @dataclass
@@ -52,8 +52,8 @@ class SupervisedSettings:
     max_grad_norm: float = 0.0
     lambda_perf: float = 0.25
     lambda_safety: float = 1.0
-    perf_target: str = "expert"
-    perf_images: str = "generator"
+    perf_target: str = "anchor"
+    perf_images: str = "auto"
     bounds: str = "crown"
     image_eps: float = 0.0
     skip_saturated: bool = True
@@ -360,8 +360,11 @@ def _checked_perf_data(
     perf_data: tuple[torch.Tensor, torch.Tensor] | None,
     task: Task,
 ) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """The (images, states) pairs L_perf uses with perf_images=dataset, checked; else None."""
-    if settings.perf_images == "generator":
+    """The (images, states) pairs L_perf uses with perf_images=dataset, checked; else None
+    (auto: the pairs when given, else generated images)."""
+    if settings.perf_images == "generator" or (
+        settings.perf_images == "auto" and perf_data is None
+    ):
         return None
     if perf_data is None:
         raise ValueError("loss.perf_images=dataset needs the task's (image, state) dataset")

@@ -17,6 +17,7 @@ from spvt_rl.tasks import make_task
 
 CASES = [
     ["task=lane"],
+    ["task=lane", "generator=mlp"],
     ["task=minicity"],
     ["task=lane", "generator=additive", "pretrain.project_latent=true"],
     ["task=lane", "generator=additive", "pretrain.latent_width_weight=0.01"],
@@ -56,7 +57,10 @@ def test_a_setting_changes_its_stage_and_the_stages_downstream(tmp_path):
     everything = {"dataset", "generator", "generator latent 4", "anchor", "spvt-train"}
     assert changed(lane, "data.n=123", home) == everything
     generator = {"generator", "generator latent 4", "spvt-train"}  # training starts from g
-    assert changed(lane, "gan.l1_weight=5", home) == generator
+    mlp = ["task=lane", "generator=mlp"]
+    assert changed(mlp, "gan.l1_weight=5", home) == generator
+    # the default anchor (additive generator) pays its latent width over g's latent box
+    assert changed(lane, "gan.l1_weight=5", home) == generator | {"anchor"}
     assert changed(lane, "pretrain.epochs=3", home) == {"anchor", "spvt-train"}
     assert changed(lane, "loss.lambda_safety=0.5", home) == {"spvt-train"}
     latent = ["task=lane", "generator=additive", "pretrain.project_latent=true"]
@@ -69,12 +73,22 @@ def test_display_settings_change_no_key(tmp_path):
         assert changed(lane, extra, home) == set(), extra
 
 
-def test_the_latent_width_weight_keys_the_anchor_and_refuses_the_projection_beside_it(tmp_path):
+def test_the_latent_width_weight_keys_the_anchor_and_the_projection_makes_it_moot(tmp_path):
     base = ["task=lane", "generator=additive", f"home={tmp_path}"]
-    plain = anchor_stage(compose(base)).key
+    plain = anchor_stage(compose([*base, "pretrain.latent_width_weight=0"])).key
     soft = anchor_stage(compose([*base, "pretrain.latent_width_weight=0.01"])).key
-    softer = anchor_stage(compose([*base, "pretrain.latent_width_weight=0.03"])).key
-    assert len({plain, soft, softer}) == 3
+    default = compose(base)
+    assert default.pretrain.latent_width_weight == 0.03  # the additive generator's recipe
+    assert len({plain, soft, anchor_stage(default).key}) == 3
+    projected = compose([*base, "pretrain.project_latent=true", "pretrain.latent_width_weight=0"])
     both = compose([*base, "pretrain.latent_width_weight=0.01", "pretrain.project_latent=true"])
-    with pytest.raises(ValueError, match="do not combine"):
-        anchor_module._latent_width_penalty(both, make_task(both.task))
+    assert anchor_module._latent_width_penalty(both, make_task(both.task)) is None
+    assert anchor_stage(both).key == anchor_stage(projected).key
+    negative = compose([*base, "pretrain.latent_width_weight=-1"])
+    with pytest.raises(ValueError, match="latent_width_weight must be >= 0"):
+        anchor_module._latent_width_penalty(negative, make_task(negative.task))
+
+
+def test_the_mlp_generator_brings_no_latent_width_term(tmp_path):
+    cfg = compose(["task=lane", "generator=mlp", f"home={tmp_path}"])
+    assert cfg.pretrain.latent_width_weight == 0.0

@@ -83,12 +83,12 @@ def test_resume_rejects_a_foreign_checkpoint(tmp_path):
         _trainer(tmp_path).resume_from(tmp_path / "x.pt")
 
 
-def _dataset_trainer(tmp_path, perf_data, epochs=2):
+def _dataset_trainer(tmp_path, perf_data, epochs=2, perf_target="expert"):
     task = TinyLaneTask()
     gen, anchor = tiny_models(0)
     settings = SupervisedSettings(
         epochs=epochs, batch_size=12, batches_per_epoch=2, lr=3e-3, lr_final=3e-4,
-        bounds="crown", perf_images="dataset", progress=False,
+        bounds="crown", perf_images="dataset", perf_target=perf_target, progress=False,
     )  # fmt: skip
     adaptive = AdaptiveSettings(s0_size=48, capacity=12, warmup_epochs=1, hard_fraction=0.25)
     return SupervisedSPVT(
@@ -129,6 +129,26 @@ def test_perf_images_dataset_scores_the_controller_on_the_given_images(tmp_path)
     assert trainer.anchor_perf_mse == pytest.approx(float(anchor_mse), rel=1e-5)
     trainer.fit()
     assert len(trainer.history) == 2
+
+
+def test_the_default_perf_target_is_the_anchor_on_the_true_images(tmp_path):
+    """The paper's L_perf keeps the anchor's behaviour: zero at the start, then the MSE to the
+    anchor's output on the same true images."""
+    assert SupervisedSettings().perf_target == "anchor"
+    task = TinyLaneTask()
+    images, states = _true_pairs(task)
+    trainer = _dataset_trainer(tmp_path, (images, states), perf_target="anchor")
+    from tensordict import TensorDict
+
+    td = trainer._perf_batch(TensorDict({"state": states[:12]}, [12]))
+    with torch.no_grad():
+        assert float(trainer.imitation(td)["perf_mse"]) == pytest.approx(0.0, abs=1e-12)
+        for p in trainer.controller.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+        want = torch.mean((trainer.controller(td["image"]) - trainer.imitation.anchor(td["image"])) ** 2)
+        got = trainer.imitation(td)["perf_mse"]
+    assert float(want) > 0
+    assert float(got) == pytest.approx(float(want), rel=1e-6)
 
 
 def test_perf_images_dataset_needs_the_pairs_and_checks_them(tmp_path):
