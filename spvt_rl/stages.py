@@ -31,15 +31,16 @@ def cache_home(home: str | os.PathLike) -> Path:
     return Path(os.path.expandvars(os.path.expanduser(str(home)))).resolve()
 
 
-#: task keys that only set how bounds are computed: they key no data, generator or anchor (the
-#: training stage sees them through `loss.bound_options`)
-BOUND_ONLY_TASK_KEYS = ("crown_max_neurons",)
+#: task keys that set how other sections run, not what the task is: they key no stage through
+#: the task (each stage sees its own resolved setting): the bound cap (`loss.bound_options`), the
+#: preset sizes (`quick`) and the anchor recipe (`anchor`, read by `pretrain`)
+NOT_TASK_KEYS = ("crown_max_neurons", "quick", "anchor")
 
 
 def task_key(task_cfg: Any) -> dict[str, Any]:
-    """The task config as a stage-key part: without `BOUND_ONLY_TASK_KEYS`."""
+    """The task config as a stage-key part: without `NOT_TASK_KEYS`."""
     values = to_container(task_cfg) or {}
-    return {k: v for k, v in values.items() if k not in BOUND_ONLY_TASK_KEYS}
+    return {k: v for k, v in values.items() if k not in NOT_TASK_KEYS}
 
 
 def stage_key(*parts: Any) -> str:

@@ -63,3 +63,15 @@ def test_printed_overrides_parse_back_to_their_values(value):
     parsed = OverridesParser.create().parse_override(override_arg("verify.generator", value))
     assert parsed.key_or_group == "verify.generator"
     assert parsed.value() == value
+
+
+def test_a_task_sets_its_anchor_recipe_and_quick_horizons():
+    """taxi's slow dynamics: latent-width weight 0.1 (lane keeps the generator's 0.03), and at
+    preset=quick SPVT trains to K = 40 and verifies to K = 70; a command-line value still wins."""
+    taxi, lane = compose(["task=taxi"]), compose(["task=lane"])
+    assert taxi.pretrain.latent_width_weight == 0.1 and lane.pretrain.latent_width_weight == 0.03
+    assert (taxi.curriculum.k_end, taxi.verify.k_max) == (40, 70)
+    assert (lane.curriculum.k_end, lane.verify.k_max) == (10, 10)
+    assert compose(["task=taxi", "curriculum.k_end=20"]).curriculum.k_end == 20
+    assert compose(["task=taxi", "generator=mlp"]).pretrain.latent_width_weight == 0.0
+    assert compose(["task=taxi", "preset=smoke"]).curriculum.k_end == 10

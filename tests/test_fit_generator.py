@@ -12,7 +12,7 @@ from spvt_rl import fit_generator, pretrain
 from spvt_rl.artifacts.anchor import ensure_anchor
 from spvt_rl.config import compose
 from spvt_rl.models.cnn_generator import CNNGenerator
-from spvt_rl.models.generator import MLPGenerator
+from spvt_rl.models.generator import AdditiveLatentGenerator, MLPGenerator
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -39,7 +39,7 @@ def test_lane_generator_stage_builds_once_and_is_reused(home, tmp_path, monkeypa
     assert "reusing" in capsys.readouterr().out
 
     g = fg.ensure_generator(cfg)
-    assert isinstance(g, MLPGenerator) and not g.training
+    assert isinstance(g, AdditiveLatentGenerator) and not g.training  # the default
     assert g.artifact_dir == path
     task_cond = torch.zeros(3, g.condition_dim)
     task_cond[:, 2] = 1.0  # town 1

@@ -7,9 +7,10 @@ hidden: [256, 256]
 scene_activation: none     # tanh | none (none: generator + MLP controller form one ReLU chain)
 init: orthogonal
 anchor:                    # the anchor recipe that goes with this generator (not in its stage key)
-  latent_width_weight: 0.03   # pretrain.latent_width_weight: imitation + 0.03 x the first layer's
-                              # latent width, so the anchor's certificate depends on it (lane:
-                              # +0.57 above the dynamics-only line; weight 0 is vacuous)
+  # pretrain.latent_width_weight: imitation + this x the first layer's latent width, so the
+  # anchor's certificate depends on it (lane: +0.57 above the dynamics-only line; 0: vacuous);
+  # a task may set its own (taxi: 0.1)
+  latent_width_weight: ${oc.select:task.anchor.latent_width_weight,0.03}
 quick:                     # preset=quick sizes for this generator
   epochs: 12
   invert_images: 500

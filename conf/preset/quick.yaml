@@ -10,6 +10,8 @@ train:                   # SPVT training (spvt_rl.train): a few minutes for lane
   ppo_epochs: 4
   minibatch_size: 125
   safety_batch_size: 8
+curriculum:              # SPVT's final horizon (taxi: 40, its dynamics are slow)
+  k_end: ${oc.select:task.quick.curriculum_k_end,10}
 adaptive:
   s0_size: 2000
   capacity: 400

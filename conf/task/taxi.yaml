@@ -14,3 +14,8 @@ params:
   expert_gains: [0.012915436464758038, 0.44]
   episode_length: 200
   render_factor: 4        # render at 4x the 8x16 image and area-average
+anchor:                   # the anchor recipe on taxi (read by generator=additive's `anchor`)
+  latent_width_weight: 0.1   # 0.03 leaves taxi's anchor only 0.075 above the dynamics-only line
+quick:                    # preset=quick: taxi's dynamics are slow (every state verifies to K = 15)
+  verify_k_max: 70
+  curriculum_k_end: 40

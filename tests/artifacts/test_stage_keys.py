@@ -92,3 +92,13 @@ def test_the_latent_width_weight_keys_the_anchor_and_the_projection_makes_it_moo
 def test_the_mlp_generator_brings_no_latent_width_term(tmp_path):
     cfg = compose(["task=lane", "generator=mlp", f"home={tmp_path}"])
     assert cfg.pretrain.latent_width_weight == 0.0
+
+
+def test_a_task_recipe_keys_the_stages_that_read_it_and_no_others(tmp_path):
+    """taxi's `anchor` and `quick` entries configure pretrain, train and verify: the dataset and
+    the generator keep their keys (so a cached generator is reused), the anchor and SPVT follow."""
+    home, taxi = str(tmp_path), ["task=taxi"]
+    anchor = {"anchor", "spvt-train"}
+    assert changed(taxi, "task.anchor.latent_width_weight=0.2", home) == anchor
+    assert changed(taxi, "task.quick.curriculum_k_end=20", home) == {"spvt-train"}
+    assert changed(taxi, "task.quick.verify_k_max=50", home) == set()
