@@ -145,7 +145,9 @@ def test_the_default_perf_target_is_the_anchor_on_the_true_images(tmp_path):
         assert float(trainer.imitation(td)["perf_mse"]) == pytest.approx(0.0, abs=1e-12)
         for p in trainer.controller.parameters():
             p.add_(0.05 * torch.randn_like(p))
-        want = torch.mean((trainer.controller(td["image"]) - trainer.imitation.anchor(td["image"])) ** 2)
+        want = torch.mean(
+            (trainer.controller(td["image"]) - trainer.imitation.anchor(td["image"])) ** 2
+        )
         got = trainer.imitation(td)["perf_mse"]
     assert float(want) > 0
     assert float(got) == pytest.approx(float(want), rel=1e-6)
