@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from matplotlib.figure import Figure  # no pyplot: the caller's backend stays
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from torch import Tensor
@@ -407,11 +408,6 @@ def save_render_preview(
 ) -> None:
     """PNG grid: per state (row) and omega (column) the camera's colour view and, below it, the
     grayscale dataset image it becomes."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     rows = max(1, min(rows, len(states)))
     pick = torch.linspace(0, len(states) - 1, rows).round().long()
     chosen = states[pick]
@@ -423,12 +419,9 @@ def save_render_preview(
     omega = camera.sample_omega(len(grid), generator)
     views = camera.render_rgb(grid, omega, size=size)
     small = camera.render(grid, omega=omega)
-    fig, axes = plt.subplots(
-        2 * rows,
-        cols,
-        figsize=(1.6 * cols * w / h, 2.0 * rows * 1.6),
-        squeeze=False,
-        gridspec_kw={"height_ratios": [3, 1.5] * rows},
+    fig = Figure(figsize=(1.6 * cols * w / h, 2.0 * rows * 1.6))
+    axes = fig.subplots(
+        2 * rows, cols, squeeze=False, gridspec_kw={"height_ratios": [3, 1.5] * rows}
     )
     for r in range(rows):
         for c in range(cols):
@@ -446,25 +439,18 @@ def save_render_preview(
     fig.suptitle(f"{task.name}: rows = states, columns = perceptual environments omega", fontsize=8)
     fig.tight_layout(pad=0.3, h_pad=0.2, w_pad=0.2, rect=(0, 0, 1, 1 - 0.3 / fig.get_figheight()))
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def save_image_grid(
     path: Path, task: Task, images: Tensor, states: Tensor, count: int, cols: int
 ) -> None:
     """PNG grid of the first `count` images with their states (imported datasets)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     count = max(1, min(count, len(images)))
     cols = max(1, min(cols, count))
     rows = math.ceil(count / cols)
     _, h, w = task.image_shape
-    fig, axes = plt.subplots(
-        rows, cols, figsize=(1.8 * cols * max(1.0, w / h), 2.0 * rows), squeeze=False
-    )
+    fig = Figure(figsize=(1.8 * cols * max(1.0, w / h), 2.0 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
     for k, ax in enumerate(axes.flat):
         ax.set_xticks([])
         ax.set_yticks([])
@@ -476,7 +462,6 @@ def save_image_grid(
     fig.suptitle(f"{task.name}: imported images", fontsize=8)
     fig.tight_layout(pad=0.3)
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 # ---- the cached stage ----------------------------------------------------------------------------

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from matplotlib.figure import Figure  # no pyplot: the caller's backend stays
 
 _TABLE_KEYS = (
     "latent_dim",
@@ -32,14 +33,10 @@ def write_per_image(path: Path, per_image: dict[str, torch.Tensor]) -> None:
 
 def plot_mse_vs_latent_dim(path: Path, rows: list[dict[str, Any]], task_name: str) -> Path:
     """The paper's Assumption-1 figure: held-out inversion MSE against latent dimension."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     rows = sorted(rows, key=lambda r: r["latent_dim"])
     dims = [r["latent_dim"] for r in rows]
-    fig, ax = plt.subplots(figsize=(4.5, 3.2))
+    fig = Figure(figsize=(4.5, 3.2))
+    ax = fig.subplots()
     ax.plot(dims, [r["mse_mean"] for r in rows], "o-", label="mean MSE")
     ax.plot(dims, [r["mse_max"] for r in rows], "s--", alpha=0.6, label="max MSE")
     ax.set_xscale("log", base=2)
@@ -53,7 +50,6 @@ def plot_mse_vs_latent_dim(path: Path, rows: list[dict[str, Any]], task_name: st
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 

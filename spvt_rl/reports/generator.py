@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
+from matplotlib.figure import Figure  # no pyplot: the caller's backend stays
 from torch import Tensor, nn
 
 from spvt_rl.runtime import make_generator
@@ -26,11 +27,6 @@ def save_preview(
     title: str = "",
 ) -> Path:
     """PNG grid: per held-out state, the real image, its encoder reconstruction, random samples."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     generator.eval()
     rng = make_generator(seed)
     n = min(n_states, images.shape[0])
@@ -45,10 +41,8 @@ def save_preview(
         columns.append((f"z{j + 1}", generator(z, cond)))
     _, h, w = real.shape[1:]
     cell = 1.1 if w <= 32 else 1.0
-    fig, axes = plt.subplots(
-        n, len(columns), figsize=(cell * len(columns) * max(1.0, w / h), cell * n + 0.5)
-    )
-    axes = axes.reshape(n, len(columns))
+    fig = Figure(figsize=(cell * len(columns) * max(1.0, w / h), cell * n + 0.5))
+    axes = fig.subplots(n, len(columns), squeeze=False)
     for r in range(n):
         for c, (name, batch) in enumerate(columns):
             ax = axes[r, c]
@@ -63,5 +57,4 @@ def save_preview(
         fig.suptitle(title, fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
