@@ -170,6 +170,8 @@ def generator_stage(cfg: DictConfig, latent_dim: int | None = None) -> Stage:
     """The cached stage of the configured generator (latent_dim overrides the config's)."""
     task = make_task(cfg.task)
     gan = {k: to_container(cfg.gan).get(k) for k in _GAN_KEY_FIELDS}
+    if float(cfg.gan.get("latent_range_weight") or 0.0) > 0:  # off: the keys of before it existed
+        gan["latent_range_weight"] = float(cfg.gan.latent_range_weight)
     source = _source_config(cfg)
     source_key = generator_stage(source).key if source is not None else None
     return make_stage(

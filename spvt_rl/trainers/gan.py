@@ -64,6 +64,7 @@ class GANSettings:
     prior_projections: int = 16
     loss: str = "bce"  # bce (non-saturating logistic) | hinge
     reconstruction: str = "encoder"  # encoder: L1 on g(s, E(o, s)) | random_z: L1 on g(s, z~U)
+    latent_range_weight: float = 0.0  # additive generators: x the mean pixel range of W z
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> GANSettings:
@@ -79,6 +80,19 @@ class GANSettings:
         if settings.epochs < 0 or settings.batch_size < 1 or settings.min_steps < 0:
             raise ValueError("gan.epochs, gan.min_steps must be >= 0 and gan.batch_size >= 1")
         return settings
+
+
+def latent_pixel_range(generator: nn.Module, latent_bound: float) -> Tensor:
+    """Mean over pixels of the exact range of W z over the latent box (additive generators,
+    whose latent enters through one linear map `latent`): 2 * bound * sum_j |W_pj|. The part of
+    the image that the latent can move, which a verifier must carry through the controller."""
+    latent = getattr(generator, "latent", None)
+    if not isinstance(latent, nn.Linear):
+        raise ValueError(
+            "gan.latent_range_weight needs an additive generator (generator=additive): "
+            f"{type(generator).__name__} has no linear latent map"
+        )
+    return 2.0 * float(latent_bound) * latent.weight.abs().sum(1).mean()
 
 
 def orthogonal_regularization(module: nn.Module) -> Tensor:
@@ -258,6 +272,10 @@ class CGANTrainer:
             fake_in = fake if s.reconstruction == "encoder" else fake.detach()
             loss_lr = (self.encoder(fake_in, cond) - z_rand).abs().mean()
             loss = loss + s.latent_reg_weight * loss_lr
+        loss_range = torch.zeros((), device=real.device)
+        if s.latent_range_weight > 0:
+            loss_range = latent_pixel_range(self.generator, self.latent_bound)
+            loss = loss + s.latent_range_weight * loss_range
         loss.backward()
         self.opt_g.step()
         if self._sched is not None:
@@ -270,6 +288,7 @@ class CGANTrainer:
             "loss_l1": float(loss_l1.detach()),
             "loss_ortho": float(loss_ortho.detach()),
             "loss_latent": float(loss_lr.detach()),
+            "latent_range": float(loss_range.detach()),
             "loss_prior": float(loss_prior.detach()),
         }
 

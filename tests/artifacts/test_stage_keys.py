@@ -102,3 +102,9 @@ def test_a_task_recipe_keys_the_stages_that_read_it_and_no_others(tmp_path):
     assert changed(taxi, "task.anchor.latent_width_weight=0.2", home) == anchor
     assert changed(taxi, "task.quick.curriculum_k_end=20", home) == {"spvt-train"}
     assert changed(taxi, "task.quick.verify_k_max=50", home) == set()
+
+
+def test_the_latent_range_weight_keys_the_generator_only_when_on(tmp_path):
+    home, lane = str(tmp_path), ["task=lane"]
+    assert changed(lane, "gan.latent_range_weight=0.0", home) == set()  # off: the old keys
+    assert "generator" in changed(lane, "gan.latent_range_weight=1.0", home)

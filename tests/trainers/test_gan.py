@@ -7,11 +7,12 @@ import torch
 from torch import nn
 
 from spvt_rl.models.discriminator import ConditionalDiscriminator, LatentEncoder, init_orthogonal_
-from spvt_rl.models.generator import MLPGenerator
+from spvt_rl.models.generator import AdditiveLatentGenerator, MLPGenerator
 from spvt_rl.trainers.gan import (
     CGANTrainer,
     GANSettings,
     encoder_reconstruction_mse,
+    latent_pixel_range,
     orthogonal_regularization,
 )
 
@@ -149,3 +150,36 @@ def test_min_steps_raises_the_epochs_of_small_data_sets():
     trainer.settings.batch_size = 64
     history = trainer.fit(images, cond, progress=False)
     assert len(history) == 7 and trainer.step == 7
+
+
+def test_latent_pixel_range_is_the_exact_range_of_the_latent_over_its_box():
+    torch.manual_seed(0)
+    g = AdditiveLatentGenerator(3, 2, SHAPE, hidden=(8,), scene_activation="none").eval()
+    corners = torch.cartesian_prod(*[torch.tensor([-0.5, 0.5])] * 3)  # every box corner
+    with torch.no_grad():
+        images = g(corners, torch.zeros(len(corners), 2)).flatten(1)
+    exact = float((images.amax(0) - images.amin(0)).mean())
+    assert float(latent_pixel_range(g, 0.5)) == pytest.approx(exact, rel=1e-5)
+    with pytest.raises(ValueError, match="additive generator"):
+        latent_pixel_range(MLPGenerator(3, 2, SHAPE, hidden=(8,)), 1.0)
+
+
+def test_latent_range_weight_shrinks_what_the_latent_moves():
+    """The bound-width term in the cGAN loss: the same training with the weight on leaves the
+    latent less of the image (a tighter bound through g), with the reconstruction still learnt."""
+    images, cond = _teacher_data(512)
+    ranges, recon = {}, {}
+    for weight in (0.0, 1.0):
+        torch.manual_seed(0)
+        g = AdditiveLatentGenerator(3, 2, SHAPE, hidden=(64, 64), scene_activation="none")
+        d = init_orthogonal_(ConditionalDiscriminator(SHAPE, 2, channels=8, hidden=64))
+        e = init_orthogonal_(LatentEncoder(SHAPE, 2, 3, 1.0, channels=8, hidden=64))
+        settings = GANSettings(epochs=6, batch_size=64, lr=5e-3, latent_range_weight=weight)
+        trainer = CGANTrainer(g, d, e, 3, 1.0, settings, torch.Generator().manual_seed(0))
+        history = trainer.fit(images, cond, progress=False)
+        ranges[weight] = float(latent_pixel_range(g, 1.0))
+        recon[weight] = encoder_reconstruction_mse(g, e, images[:128], cond[:128])
+        assert (history[-1]["latent_range"] > 0) == (weight > 0)
+    assert ranges[1.0] < 0.85 * ranges[0.0], ranges  # 1.51 -> 1.16 here
+    mean_image_mse = float((images - images.mean(0)).pow(2).mean())
+    assert recon[1.0] < mean_image_mse, recon
