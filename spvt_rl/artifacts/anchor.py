@@ -113,12 +113,10 @@ def anchor_stage(cfg: DictConfig) -> Stage:
         parts.append(anchor_stage(source).key if source is not None else None)
         if pre.get("project_latent"):
             parts.append({"project_latent": generator_stage(cfg).key})
-        if _latent_width_weight(cfg) > 0:
+        width_weight = _latent_width_weight(cfg)
+        if width_weight > 0:
             parts.append(
-                {
-                    "latent_width_weight": _latent_width_weight(cfg),
-                    "generator": generator_stage(cfg).key,
-                }
+                {"latent_width_weight": width_weight, "generator": generator_stage(cfg).key}
             )
     else:
         parts.append(pre["ppo"])

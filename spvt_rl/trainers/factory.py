@@ -56,7 +56,9 @@ def build_trainer(
     raise ValueError(f"unknown trainer.kind {kind!r}; choose supervised or ppo")
 
 
-def perf_pairs(cfg: DictConfig, task: Task, settings: SupervisedSettings) -> tuple[Tensor, Tensor] | None:
+def perf_pairs(
+    cfg: DictConfig, task: Task, settings: SupervisedSettings
+) -> tuple[Tensor, Tensor] | None:
     """`loss.perf_images=dataset`: the anchor's own (true image, state) pairs, else None; `auto`:
     the pairs where the task has true images (a camera, or `data.source=folder`)."""
     if settings.perf_images == "generator":
