@@ -2,6 +2,7 @@
 # Groups pick the task, generator, controller, bound method, trainer, logger and size preset;
 # the sections below configure one stage each. Presets (smoke, quick, paper) override sizes.
 defaults:
+  - spvt_schema          # spvt_rl/schema.py: the keys and types every file below may set
   - _self_
   - generator: additive   # the verification-friendly cGAN (mlp: the paper's; cnn: drone)
   - controller: mlp

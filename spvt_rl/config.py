@@ -21,7 +21,10 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import HydraException
 from omegaconf import DictConfig, OmegaConf
 
+from spvt_rl.schema import register_schema, validate
+
 _PACKAGE_DIR = Path(__file__).resolve().parent
+register_schema()  # conf/config.yaml starts from the structured schema
 
 
 def config_dir() -> Path:
@@ -37,7 +40,9 @@ def config_dir() -> Path:
 def compose(overrides: Sequence[str] = ()) -> DictConfig:
     """Compose the primary config with command-line style overrides (for tests and notebooks)."""
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        return hydra_compose(config_name="config", overrides=list(overrides))
+        cfg = hydra_compose(config_name="config", overrides=list(overrides))
+    validate(cfg)
+    return cfg
 
 
 #: config-group option names (file names under conf/<group>/): safe inside an override string
@@ -70,6 +75,7 @@ def compose_with(
         cfg = compose(overrides)
     for key, value in values.items():
         OmegaConf.update(cfg, key, value, merge=False)
+    validate(cfg)
     return cfg
 
 
@@ -123,6 +129,7 @@ def hydra_command(
 
     @functools.wraps(run)
     def _main(cfg: DictConfig) -> Any:
+        validate(cfg)
         out_dir = Path(HydraConfig.get().runtime.output_dir)
         return run(cfg, out_dir)
 
