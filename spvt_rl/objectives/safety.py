@@ -33,9 +33,10 @@ from tensordict.utils import NestedKey
 from torch import Tensor, nn
 from torchrl.objectives import LossModule
 
-from spvt_rl.models.closed_loop import perception_module
+from spvt_rl.models.chain import unwrap
 from spvt_rl.tasks.base import Task
-from spvt_rl.verify.reach import check_controller_output, next_box, normalise_method, step_inputs
+from spvt_rl.verify.modules import ReachBounds
+from spvt_rl.verify.reach import check_controller_output
 
 
 def frozen_copy(module: nn.Module) -> nn.Module:
@@ -68,8 +69,10 @@ class SafetyLoss(LossModule):
     """Differentiable K-step reachability loss; see the module docstring.
 
     Args:
-        generator: the image generator g(z, condition); a frozen copy is kept.
-        controller: the controller being trained (used as is: its parameters get gradients).
+        generator: the image generator g(z, condition), or its chain module
+            (`spvt_rl.models.chain.generator_module`); a frozen copy is kept.
+        controller: the controller being trained, or its chain module (`policy_module`; used
+            as is: its parameters get gradients).
         task: the `Task` (dynamics, condition, latent box, safety scores, beta).
         horizon: K (>= 2); settable between calls (`loss.horizon = k`, curriculum).
         bounds: bound method inside the loss.
@@ -108,22 +111,20 @@ class SafetyLoss(LossModule):
         coupled: bool = True,
     ) -> None:
         super().__init__()
+        generator, controller = unwrap(generator), unwrap(controller)
         check_controller_output(controller, task)  # the loss assumes outputs in [-1, 1] too
         self.generator = frozen_copy(generator)
         self.controller = controller
         self.task = task
-        self.method = normalise_method(bounds)
-        if image_eps < 0:
-            raise ValueError(f"image_eps must be >= 0, got {image_eps}")
-        self.image_eps = float(image_eps)
+        # the chain's bound module: step-K boxes of differentiable reachability (its fast
+        # paths: one persistent composition, traced once; the fused dense chain where allowed)
+        self.reach = ReachBounds(
+            self.generator, controller, task, horizon=horizon, method=bounds,
+            image_eps=image_eps, coupled=coupled, skip_saturated=skip_saturated,
+            bound_options=bound_options,
+        )  # fmt: skip
+        self.horizon = horizon  # K >= 2 (the score divides by K - 1)
         self.weight = float(weight)
-        self.bound_options = dict(bound_options or {})
-        self.skip_saturated = bool(skip_saturated)
-        self.coupled = bool(coupled)
-        self.horizon = horizon
-        # one persistent composition, so the bound engine traces it once (not every step); the
-        # exact fused dense chain when the pair allows it (`perception_module`)
-        self._composed = (perception_module(self.generator, controller, task.latent_bound),)
         self.register_buffer("beta", torch.as_tensor(task.safety_beta, dtype=torch.float32))
 
     @property
@@ -132,13 +133,17 @@ class SafetyLoss(LossModule):
 
     @property
     def horizon(self) -> int:
-        return self._horizon
+        return self.reach.horizon
 
     @horizon.setter
     def horizon(self, value: int) -> None:
         if int(value) != value or int(value) < 2:
             raise ValueError(f"the safety-loss horizon K must be an integer >= 2, got {value}")
-        self._horizon = int(value)
+        self.reach.horizon = int(value)
+
+    @property
+    def method(self) -> str:
+        return self.reach.method
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -153,52 +158,9 @@ class SafetyLoss(LossModule):
 
     def reach_bounds(self, states: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Step-K box (lo, hi) of every point initial state, and the steps verified safe by
-        this loss's own bounds along the way (diagnostic).
-
-        With `skip_saturated`, a sample whose action box already covers the whole output range
-        [-1, 1] takes that range at the later steps without another bound pass: still a sound
-        box and nearly always the one the pass would return (boxes only grow from there), at
-        a fraction of the cost on hopeless samples.
-        """
+        this loss's own bounds along the way (diagnostic); see `ReachBounds`."""
         check_eval_batchnorm(self.controller, "the controller")
-        lo = hi = states
-        batch = states.shape[0]
-        safe = self.task.box_is_safe(lo, hi)
-        steps = torch.zeros(batch, dtype=torch.long, device=states.device)
-        saturated = torch.zeros(batch, dtype=torch.bool, device=states.device)
-        full = torch.ones(batch, self.task.action_dim, dtype=states.dtype, device=states.device)
-        for _ in range(self.horizon):
-            live = (~saturated).nonzero(as_tuple=True)[0]
-            if live.numel() == batch:
-                a_lo, a_hi, y_lo, y_hi = self.step_inputs(lo, hi)
-                n_lo, n_hi = next_box(self.task, lo, hi, a_lo, a_hi, y_lo, y_hi)
-            else:
-                # saturated samples take the whole action range and the plain interval step
-                a_lo, a_hi = -full, full
-                n_lo, n_hi = self.task.step_bounds(lo, hi, a_lo, a_hi)
-                if live.numel():
-                    l_lo, l_hi, y_lo, y_hi = self.step_inputs(lo[live], hi[live])
-                    a_lo, a_hi = a_lo.index_copy(0, live, l_lo), a_hi.index_copy(0, live, l_hi)
-                    ln_lo, ln_hi = next_box(self.task, lo[live], hi[live], l_lo, l_hi, y_lo, y_hi)
-                    n_lo, n_hi = n_lo.index_copy(0, live, ln_lo), n_hi.index_copy(0, live, ln_hi)
-            if self.skip_saturated:
-                tol = 1e-6
-                saturated = saturated | (
-                    (a_lo.detach() <= -1 + tol) & (a_hi.detach() >= 1 - tol)
-                ).all(dim=1)
-            lo, hi = n_lo, n_hi
-            safe = safe & self.task.box_is_safe(lo, hi).detach()
-            steps = steps + safe.long()
-        return lo, hi, steps
-
-    def step_inputs(self, lo: Tensor, hi: Tensor):
-        """Action box over the latent box and the state box [lo, hi], and the coupling-row
-        bounds (None when not coupled); see `reach.step_inputs`."""
-        return step_inputs(
-            self.generator, self.controller, self.task, lo, hi, self.method, self.image_eps,
-            coupled=self.coupled, module=self._composed[0],
-            **self.bound_options,
-        )  # fmt: skip
+        return self.reach.propagate(states)
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

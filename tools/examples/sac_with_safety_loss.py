@@ -24,6 +24,7 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
+from spvt_rl.models.chain import generator_module, policy_module
 from spvt_rl.models.controller import MLPController
 from spvt_rl.models.generator import MLPGenerator
 from spvt_rl.objectives import SafetyLoss
@@ -72,9 +73,11 @@ def main() -> None:
     sac = SACLoss(actor, qnet, num_qvalue_nets=2, action_spec=env.action_spec)
     sac.make_value_estimator(ValueEstimators.TD0, gamma=0.99)
     target = SoftUpdate(sac, tau=0.01)
+    # the design card's chain: g as a ("state", "latent") -> "image" module, the controller as
+    # "image" -> "action" (the module the actor's mean wraps); the loss bounds through both
     safety = SafetyLoss(
-        generator, controller, task, horizon=args.horizon, bounds=args.bounds,
-        weight=args.lambda_safety,
+        generator_module(generator, task.condition), policy_module(controller), task,
+        horizon=args.horizon, bounds=args.bounds, weight=args.lambda_safety,
     )  # fmt: skip
     optimizer = torch.optim.Adam(sac.parameters(), lr=3e-4)  # includes the controller
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(10_000), batch_size=64)
