@@ -14,12 +14,7 @@ from spvt_rl.verify.modules import ActionBounds, ReachBounds
 from tests.objectives.tiny_task import TinyLaneTask, tiny_models
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny matrices
 
 
 @pytest.fixture
