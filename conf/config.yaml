@@ -109,6 +109,8 @@ verify:
                            # = never cut it), e.g. [null, 0.002] cuts carla_ref's heading into
                            # 2 mrad pieces; null: no splitting (spvt_rl.verify.split)
   max_pieces: 32           # at most this many pieces per box and step
+  skip_decided: true       # a state the dynamics-only reach verifies for all K steps (safe under
+                           # any action) counts K without a controller reach (sound, faster)
   dtype: float64           # verification arithmetic
   chunk_size: 250          # initial states per reach/falsify batch (caps memory)
   seed: ${seed}

@@ -117,6 +117,7 @@ class VerifySchema:
     coupled_step: bool = MISSING
     split_widths: Any = MISSING  # null or [width | null per state variable]
     max_pieces: int = MISSING
+    skip_decided: bool = MISSING
     dtype: str = MISSING
     chunk_size: int = MISSING
     seed: int = MISSING

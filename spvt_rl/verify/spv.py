@@ -182,6 +182,7 @@ def run_spv(
     coupled: bool = True,
     reach_options: Mapping[str, Any] | None = None,
     workers: int | str | None = 1,
+    skip_decided: bool = True,
 ) -> dict[str, ControllerSPV]:
     """SPV of every controller on the same SI initial states [N, state_dim]; writes
     spv_steps.csv, spv_curve.csv, spv_curve.png, summary.md and spv_summary.json into `out_dir`
@@ -190,6 +191,10 @@ def run_spv(
 
     `reach_options` go to `reach` (split_widths, max_pieces); `workers` processes share the
     reach chunks (`resolve_workers`: `auto` is one per torch thread on a CPU).
+    `skip_decided`: a state that the dynamics-only reach already verifies for all K steps is
+    safe under *any* action sequence, so under every controller: its count is K without a
+    controller reach (sound; the same certificate or a better one, at a fraction of the cost
+    where the dynamics decide many states).
     `falsify_options=None` uses the defaults; `{"enabled": False}` skips falsification. Raises
     `SoundnessError` (after writing the files) if a verified state is falsified.
     """
@@ -211,17 +216,22 @@ def run_spv(
     t_dyn = time.perf_counter()
     dyn_steps = dynamics_only_steps(task, states, K, reach_options)
     t_dyn = time.perf_counter() - t_dyn
+    decided = dyn_steps >= K if skip_decided else np.zeros(len(dyn_steps), dtype=bool)
+    undecided = torch.as_tensor(~decided, device=device)
     results: dict[str, ControllerSPV] = {}
     errors: list[str] = []
     with reach_pool(n_workers) as pool:
         for name, controller in controllers.items():
             ctrl = _prepare(controller, dtype, device)
             t0, c0 = time.perf_counter(), time.process_time()
-            steps = verify_controller(
-                gen, ctrl, task, states, K, method, image_eps=image_eps, chunk_size=chunk_size,
-                bound_options=bound_options, progress=progress, desc=f"reach {name}",
-                coupled=coupled, reach_options=reach_options, pool=pool,
-            )  # fmt: skip
+            steps = np.full(len(dyn_steps), K, dtype=np.int64)
+            if bool(undecided.any()):
+                steps[~decided] = verify_controller(
+                    gen, ctrl, task, states[undecided], K, method, image_eps=image_eps,
+                    chunk_size=chunk_size, bound_options=bound_options, progress=progress,
+                    desc=f"reach {name}", coupled=coupled, reach_options=reach_options,
+                    pool=pool,
+                )  # fmt: skip
             seconds = {"reach": time.perf_counter() - t0}
             if pool is None:  # (the pool's processes' CPU time is not this process's)
                 seconds["reach CPU"] = time.process_time() - c0
@@ -253,6 +263,12 @@ def run_spv(
             "step bounds": "coupled" if coupled and task.step_coupling() else "interval",
             "state splitting": describe_split(reach_options),
             "dynamics-only reach": f"any action in [-1, 1], interval step, {t_dyn:.2f} s",
+            "states the dynamics decide": (
+                f"{int(decided.sum())} of {len(decided)} verified for all K = {K} steps under "
+                "any action: count K, no controller reach"
+                if skip_decided
+                else "not skipped (every state's controller reach is bounded)"
+            ),
             "dtype": str(dtype).replace("torch.", ""),
             "device": str(device),
             "reach processes": n_workers,

@@ -160,6 +160,7 @@ def run_training(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
             seed=int(cfg.verify.seed), progress=bool(cfg.verify.get("progress", True)),
             coupled=bool(cfg.verify.get("coupled_step", True)),
             reach_options=reach_options(cfg.verify), workers=cfg.verify.get("workers", "auto"),
+            skip_decided=bool(cfg.verify.skip_decided),
             settings={
                 "initial states": spv_source,
                 "training": f"{cfg.trainer.kind}, {trainer.describe()}",

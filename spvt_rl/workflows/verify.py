@@ -71,6 +71,7 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
         coupled=bool(vcfg.get("coupled_step", True)),
         reach_options=reach_options(vcfg),
         workers=vcfg.get("workers", "auto"),
+        skip_decided=bool(vcfg.skip_decided),
         settings={
             "initial states": source,
             "controllers": ", ".join(controllers),

@@ -180,3 +180,23 @@ def test_older_curve_files_read_with_nan_dynamics_only(tmp_path):
     )
     (row,) = read_curve_csv(path)
     assert row["verified_fraction"] == 1.0 and np.isnan(row["dynamics_only_fraction"])
+
+
+def test_states_the_dynamics_decide_skip_the_controller_reach(toy_task, toy_models, tmp_path):
+    """With `skip_decided` a state that the dynamics-only reach verifies for all K steps counts
+    K without a controller reach; every other state keeps exactly its own reach count."""
+    gen, ctrl = toy_models
+    states = _states(toy_task, 40)
+    K = 6
+    dyn = dynamics_only_steps(toy_task, states, K)
+    decided = dyn >= K
+    assert 0 < decided.sum() < len(decided)  # the check needs both kinds of state
+    full = run_spv(gen, {"toy": ctrl}, toy_task, states, K, "crown", skip_decided=False,
+                   progress=False)["toy"]  # fmt: skip
+    fast = run_spv(gen, {"toy": ctrl}, toy_task, states, K, "crown", tmp_path,
+                   progress=False)["toy"]  # fmt: skip
+    assert (fast.verified_steps[decided] == K).all()
+    assert np.array_equal(fast.verified_steps[~decided], full.verified_steps[~decided])
+    assert (fast.verified_steps >= full.verified_steps).all()
+    summary = (tmp_path / "summary.md").read_text()
+    assert f"{int(decided.sum())} of {len(decided)} verified for all K = {K} steps" in summary
