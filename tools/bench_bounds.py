@@ -13,6 +13,18 @@ Cases:
          the exact fused dense chain (`perception_module`, through
          `spvt_rl.verify.fusion.bound_composition`: its IBP precondition check included).
 
+`--vs-auto-lirpa` measures what users run instead, against auto_LiRPA in the same process: the
+authors' CARLA generator + anchor on `--lirpa-batch` (500) of the released states, in
+`--lirpa-dtype` (float64, verify's default: our float32 bounds carry a rounding budget), on point
+boxes and on reach-sized boxes (the state boxes of our coupled CROWN reach of the anchor at
+steps 5 and 10), z in the latent box. It times our CROWN with the API's defaults and with
+`intersect_intermediate=True`, auto_LiRPA's CROWN and its IBP (a user intersects the two), and
+reports ms per box, the ratio and the share of outputs where ours is looser or tighter than
+auto_LiRPA CROWN intersected with IBP. auto_LiRPA is never a dependency: put a checkout on
+PYTHONPATH (the run prints a clear line and stops where it is not importable):
+
+    PYTHONPATH=/path/to/auto_LiRPA python tools/bench_bounds.py --vs-auto-lirpa --threads 2
+
 Each (case, method) runs in its own subprocess so its peak resident memory is its own; the
 table shows the wall time of the best of `--repeat` runs, the CPU time of the process (all
 threads; on a machine shared with other jobs the wall time is inflated), and the peak RSS
@@ -158,6 +170,127 @@ def worker(args: argparse.Namespace) -> None:
     )
 
 
+def _reach_boxes(reference_dir: Path, batch: int, steps=(0, 5, 10)):
+    """{step: (lo, hi)}: the authors' anchor's coupled CROWN reach boxes (float64, SI) from
+    `batch` released point states, at the given steps (step 0: the points), of the states that
+    verify bounds there (still safe)."""
+    from spvt_rl.tasks import make_task
+    from spvt_rl.verify.reach import reach
+
+    task = make_task({"name": "carla_ref", "params": {"reference_dir": str(reference_dir)}})
+    g, c = task.pretrained_generator().double().eval(), task.pretrained_anchor().double().eval()
+    s0 = task.reference_states[:batch].double()
+    res = reach(g, c, task, s0, s0, max(steps), "crown")
+    boxes = {}
+    for k in steps:  # the boxes verify bounds at step k: rows still safe, cycled to `batch`
+        rows = res.propagated[k].nonzero(as_tuple=True)[0]
+        if rows.numel() == 0:
+            raise RuntimeError(f"no state of the sample is still safe at reach step {k}")
+        rows = rows.repeat((batch + rows.numel() - 1) // rows.numel())[:batch]
+        boxes[k] = (res.lower[k][rows], res.upper[k][rows])
+    return task, boxes
+
+
+def _joint_input(module, latent_dim: int, input_dim: int, dtype):
+    """module(z, condition) as a function of one input x = [z, condition]: auto_LiRPA cannot
+    concatenate two separately perturbed inputs (ours takes the two inputs; the same function
+    on the same box). The split is a product with 0/1 selection matrices (exact), since
+    auto_LiRPA's slice bound fails in float64."""
+    import torch
+    from torch import nn
+
+    class JointInput(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.inner = module
+            eye = torch.eye(input_dim, dtype=dtype)
+            self.register_buffer("take_z", eye[:, :latent_dim].contiguous())
+            self.register_buffer("take_c", eye[:, latent_dim:].contiguous())
+
+        def forward(self, x):
+            return self.inner(x @ self.take_z, x @ self.take_c)
+
+    return JointInput().eval()
+
+
+def _lirpa_compare(args: argparse.Namespace) -> None:
+    """Our CROWN against auto_LiRPA's on point and reach-sized boxes (see the docstring)."""
+    import torch
+
+    try:
+        from auto_LiRPA import BoundedModule, BoundedTensor, PerturbationLpNorm
+    except ImportError as err:
+        print(f"auto_LiRPA is not importable ({err}); put a checkout on PYTHONPATH to compare")
+        return
+    from spvt_rl.bounds import compute_bounds
+    from spvt_rl.models.closed_loop import PerceptionController
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    reference_dir = Path(args.reference_dir)
+    if not (reference_dir / "mlp_generator.pth").is_file():
+        print(f"skipping: the authors' CARLA models are not in {reference_dir}")
+        return
+    task, boxes = _reach_boxes(reference_dir, args.lirpa_batch)
+    dtype = getattr(torch, args.lirpa_dtype)
+    torch.set_default_dtype(dtype)  # auto_LiRPA builds some internal tensors in the default dtype
+    g, c = task.pretrained_generator().eval(), task.pretrained_anchor().eval()
+    module = PerceptionController(g, c).to(dtype).eval()
+    n = args.lirpa_batch
+    zb = float(task.latent_bound)
+    z_lo = torch.full((n, task.latent_dim), -zb, dtype=dtype)
+    z_hi = -z_lo
+
+    def best(fn, *a, **kw):
+        """fn's result and its best time over `--repeat` calls, in ms per box."""
+        out, times = None, []
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            out = fn(*a, **kw)
+            times.append(time.perf_counter() - t0)
+        return out, min(times) / n * 1e3
+
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average "
+          f"{os.getloadavg()[0]:.2f} at start; batch {n}, {args.lirpa_dtype}, z in [-{zb}, {zb}]^"
+          f"{task.latent_dim}")  # fmt: skip
+    rows = []
+    for step, (lo, hi) in boxes.items():
+        c_lo, c_hi = task.condition_bounds(lo.to(dtype), hi.to(dtype))
+        x_lo, x_hi = torch.cat([z_lo, c_lo], 1), torch.cat([z_hi, c_hi], 1)
+        joint = _joint_input(module, task.latent_dim, x_lo.shape[1], dtype)
+        bounded = BoundedModule(joint, (x_lo,), device="cpu", verbose=0)
+        x = (BoundedTensor((x_lo + x_hi) / 2, PerturbationLpNorm(x_L=x_lo, x_U=x_hi)),)
+        with torch.no_grad():
+            (l_crown, u_crown), t_lirpa = best(bounded.compute_bounds, x=x, method="CROWN")
+            (l_ibp, u_ibp), t_ibp = best(bounded.compute_bounds, x=x, method="IBP")
+            ref_lo, ref_hi = torch.maximum(l_crown, l_ibp), torch.minimum(u_crown, u_ibp)
+            for label, opts in (("default", {}), ("intersect_intermediate", {
+                    "intersect_intermediate": True})):  # fmt: skip
+                (ours_lo, ours_hi), t_ours = best(
+                    compute_bounds, module, (z_lo, c_lo), (z_hi, c_hi), "crown", **opts
+                )
+                # beyond rounding: our bounds carry a worst-case rounding budget that
+                # auto_LiRPA's do not (spvt_rl.bounds.rounding); in float32 it is large on this
+                # deep pair, so float64 (what verify uses) is the default here
+                tol = 1e-9 * (1 + torch.maximum(ref_lo.abs(), ref_hi.abs()))
+                looser = ((ours_lo < ref_lo - tol) | (ours_hi > ref_hi + tol)).float().mean()
+                tighter = ((ours_lo > ref_lo + tol) | (ours_hi < ref_hi - tol)).float().mean()
+                excess = float(torch.maximum(ref_lo - ours_lo, ours_hi - ref_hi).max())
+                rows.append((step, float((hi - lo)[:, 0].median()), label, t_ours, t_lirpa,
+                             t_ibp, float(looser), float(tighter), excess))  # fmt: skip
+    print(f"load average {os.getloadavg()[0]:.2f} at end\n")
+    print(
+        "| boxes | median d width [m] | ours | ours ms/box | auto_LiRPA CROWN ms/box | "
+        "+ IBP ms/box | speed-up (vs CROWN + IBP) | ours looser | ours tighter | max excess |"
+    )
+    print("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for step, width, label, t_ours, t_lirpa, t_ibp, looser, tighter, excess in rows:
+        name = "points" if step == 0 else f"reach step {step}"
+        print(f"| {name} | {width:.4f} | {label} | {t_ours:.2f} | {t_lirpa:.2f} | {t_ibp:.2f} "
+              f"| {t_lirpa / t_ours:.1f}x ({(t_lirpa + t_ibp) / t_ours:.1f}x) | {looser:.1%} "
+              f"| {tighter:.1%} | {excess:.2e} |")  # fmt: skip
+
+
 def _batch(args: argparse.Namespace, case: str) -> int:
     return {"carla": args.carla_batch, "drone": args.drone_batch}.get(case, args.additive_batch)
 
@@ -181,7 +314,14 @@ def main() -> None:
                              "per-method ones, see DRONE_METHOD_OPTIONS)")  # fmt: skip
     parser.add_argument("--timeout", type=float, default=1800, help="seconds per entry")
     parser.add_argument("--worker", nargs=2, metavar=("CASE", "METHOD"), help=argparse.SUPPRESS)
+    parser.add_argument("--vs-auto-lirpa", action="store_true",
+                        help="compare with auto_LiRPA on point and reach-sized CARLA boxes")  # fmt: skip
+    parser.add_argument("--lirpa-batch", type=int, default=500)
+    parser.add_argument("--lirpa-dtype", default="float64", choices=["float32", "float64"])
     args = parser.parse_args()
+    if args.vs_auto_lirpa:
+        _lirpa_compare(args)
+        return
     if args.worker:
         args.case, args.method = args.worker
         args.batch = _batch(args, args.case)
