@@ -73,6 +73,8 @@ loss:
                            # auto: dataset where the task has a camera or data.source=folder
   bound_options:           # extra compute_bounds options inside the loss
     crown_max_neurons: ${oc.select:task.crown_max_neurons,null}   # the task's cap (drone: 16)
+    intersect_intermediate: false   # the loss keeps plain CROWN intermediates: 15% cheaper with
+                                    # backward on carla_ref (tools/bench_safety_loss.py)
   skip_saturated: true     # no more bound passes once a sample's action box is [-1, 1] (speed)
   coupled_step: true       # bicycle tasks: bound the heading update with the steering it gets
                            # (false: the action box alone, the paper's recipe); see verify

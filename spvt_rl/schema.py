@@ -63,6 +63,7 @@ class TrainSchema:
 @dataclass
 class BoundOptionsSchema:
     crown_max_neurons: Optional[int] = MISSING
+    intersect_intermediate: bool = MISSING
 
 
 @dataclass

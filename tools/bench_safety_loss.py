@@ -23,7 +23,7 @@ import torch
 from tensordict import TensorDict
 
 from spvt_rl.artifacts.models import load_generator_file, load_models
-from spvt_rl.config import compose_with
+from spvt_rl.config import compose_with, to_container
 from spvt_rl.models.checkpoint import load_module
 from spvt_rl.objectives import SafetyLoss
 from spvt_rl.tasks import make_task
@@ -54,8 +54,9 @@ def main() -> None:
         generator, controller = load_models(cfg, task)
     controller = controller.float().eval()
     loss = SafetyLoss(
-        generator.float().eval(), controller, task, horizon=args.k, bounds=args.bounds
-    )
+        generator.float().eval(), controller, task, horizon=args.k, bounds=args.bounds,
+        bound_options=to_container(cfg.loss.bound_options),  # as the trainers pass them
+    )  # fmt: skip
     states = task.sample_initial_states(args.batch, torch.Generator().manual_seed(args.seed))
     td = TensorDict({"state": states.float()}, batch_size=[args.batch])
     times = []

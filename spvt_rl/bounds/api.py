@@ -84,7 +84,7 @@ def compute_bounds(
     method: str = "crown",
     *,
     intersect: bool = True,
-    intersect_intermediate: bool = False,
+    intersect_intermediate: bool = True,
     max_batch: int | None = None,
     max_spec: int | None = None,
     memory_budget_mb: float = 256.0,
@@ -119,8 +119,11 @@ def compute_bounds(
             other CROWN implementations (auto_LiRPA's "CROWN") report it.
         intersect_intermediate: also intersect every CROWN intermediate (pre-activation) bound
             with the IBP image of the bounds before it, and use those tighter IBP images at
-            the end. Sound and often much tighter (tighter relaxations downstream); off by
-            default so the result is the standard CROWN bound; the bound configs switch it on.
+            the end. Sound and often much tighter (tighter relaxations downstream; not on every
+            output, since ReLU's adaptive lower slope is not monotone in the bounds), and on
+            the authors' CARLA pair faster too (`tools/bench_bounds.py --vs-auto-lirpa`), so
+            on by default; `False` (with `intersect=False`) gives the standard CROWN bound
+            that other implementations report.
         max_batch: process at most this many samples at a time (caps memory). Default: all
             at once, or 256 for dense chains (MLPs), whose fast pass stores per-sample matrices.
         max_spec: at most this many neurons per backward pass (default: from the budget).

@@ -77,15 +77,16 @@ def test_crown_is_tighter_than_ibp_and_alpha_tighter_than_crown(carla):
             lb, ub = compute_bounds(pc, (z_lo, states), (z_hi, states), method)
             widths[method] = ub - lb
         lb, ub = compute_bounds(
-            pc, (z_lo, states), (z_hi, states), "crown", intersect_intermediate=True
+            pc, (z_lo, states), (z_hi, states), "crown", intersect_intermediate=False
         )
-        widths["crown tight"] = ub - lb
+        widths["crown plain"] = ub - lb
+    widths["crown tight"] = widths["crown"]  # the default intersects the intermediates
     assert bool((widths["crown"] <= widths["ibp"] + 1e-6).all())
     assert bool((widths["alpha-crown"] <= widths["crown"] + 1e-6).all())
     # (tighter intermediate bounds need not tighten every output: relaxation choices such as
     # ReLU's adaptive lower slope are not monotone in the bounds; on average they do)
     assert float(widths["crown"].mean()) < 0.9 * float(widths["ibp"].mean())
-    assert float(widths["crown tight"].mean()) < float(widths["crown"].mean())
+    assert float(widths["crown tight"].mean()) < float(widths["crown plain"].mean())
 
 
 @pytest.mark.parametrize("intersect", [False, True])
