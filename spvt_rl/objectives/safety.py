@@ -78,7 +78,8 @@ class SafetyLoss(LossModule):
         bounds: bound method inside the loss.
         image_eps: Assumption 1's L-inf epsilon (0: one composed bound pass).
         weight: factor on `loss_safety` (lambda_2).
-        bound_options: extra keyword arguments for `compute_bounds`.
+        bound_options: extra keyword arguments for `compute_bounds` (the trainers pass
+            `conf/config.yaml: loss.bound_options`).
         skip_saturated: no more bound passes for a sample once its action box is [-1, 1]
             (speed; see `reach_bounds`). The defaults of `bounds` and `skip_saturated` are
             those of `conf/config.yaml: loss`.

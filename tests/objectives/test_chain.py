@@ -13,7 +13,6 @@ from spvt_rl.objectives import SafetyLoss
 from spvt_rl.verify.modules import ActionBounds, ReachBounds
 from tests.objectives.tiny_task import TinyLaneTask, tiny_models
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny matrices
 
 

@@ -168,10 +168,15 @@ class CoupledTinyLaneTask(HeadingCoupledStep, TinyLaneTask):
 def test_coupled_safety_loss_matches_coupled_reach_and_trains(setup, skip_saturated):
     _, gen, ctrl, states = setup
     task = CoupledTinyLaneTask()
-    loss = SafetyLoss(gen, ctrl, task, horizon=5, bounds="crown", skip_saturated=skip_saturated)
-    plain = SafetyLoss(gen, ctrl, task, horizon=5, bounds="crown", coupled=False)
+    # plain CROWN intermediates (the trainers' loss.bound_options): with intersected ones the
+    # relaxation is not monotone in the bounds, and coupled <= plain below need not hold
+    opts = {"intersect_intermediate": False}
+    loss = SafetyLoss(gen, ctrl, task, horizon=5, bounds="crown", skip_saturated=skip_saturated,
+                      bound_options=opts)  # fmt: skip
+    plain = SafetyLoss(gen, ctrl, task, horizon=5, bounds="crown", coupled=False,
+                       bound_options=opts)  # fmt: skip
     out = loss(TensorDict({"state": states}, [12]))
-    res = reach(gen, ctrl, task, states, states, 5, "crown")
+    res = reach(gen, ctrl, task, states, states, 5, "crown", **opts)
     alive = res.propagated[-1]
     assert alive.any()
     assert torch.allclose(out["sigma_lo"][alive, 0], res.lower[-1][alive, 0], atol=1e-5)
