@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from spvt_rl.tasks import make_task
+from tests.tasks import scene_reference
 
 NAMES = ("taxi", "lane", "minicity", "drone")
 
@@ -168,3 +169,32 @@ def test_camera_errors(setups):
         camera.render(states, omega=camera.sample_omega(2, torch.Generator()))
     with pytest.raises(ValueError, match="states must be"):
         camera.render(states[0], omega=camera.sample_omega(3, torch.Generator()))
+
+
+@pytest.mark.parametrize("task_name", scene_reference.TASKS)
+def test_scenes_render_the_reference_frames(task_name: str) -> None:
+    """The dm_control.mjcf scenes give the frames the hand-written MJCF gave (same states and
+    omegas; up to one grey level of rendering noise)."""
+    reference = np.load(scene_reference.REFERENCE)[task_name].astype(np.float32)
+    frames = scene_reference.render_reference(task_name)
+    assert frames.shape == reference.shape
+    assert float(np.abs(np.rint(frames) - reference).max()) <= 1.0
+
+
+def test_scene_builder_is_dm_control_mjcf() -> None:
+    from dm_control import mjcf
+
+    from spvt_rl.tasks.scenes.minicity import build_minicity_xml
+    from spvt_rl.tasks.scenes.mjcf import Mjcf
+
+    m = Mjcf("probe")
+    m.sun()
+    m.camera()
+    m.box("wall", (0, 0, 0), (1, 1, 1), rgba=(1, 0, 0, 1))
+    m.batch("ground").box((0, 0, -1), (2, 2, 0))
+    assert isinstance(m.mjcf_model, mjcf.RootElement)
+    physics = mjcf.Physics.from_mjcf_model(m.mjcf_model)
+    assert physics.model.ngeom == 2 and physics.model.geom("wall_0").id >= 0
+    with pytest.raises(RuntimeError, match="already written"):
+        m.batch("ground")
+    assert "<mujoco" in build_minicity_xml()

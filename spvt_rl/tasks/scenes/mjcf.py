@@ -1,8 +1,11 @@
-"""A small MJCF writer: the scenes are built in Python so their layout can follow parameters.
+"""The scenes' MJCF, built with `dm_control.mjcf` so their layout can follow parameters.
 
-Only what the scenes need: textures (MuJoCo's builtin checker/gradient/flat with random marks),
-materials, static geoms, one directional light and the visual settings. `Mjcf.xml()` returns
-the model text.
+`Mjcf` wraps an `mjcf.RootElement` with what the scenes need: textures (MuJoCo's builtin
+checker/gradient/flat with random marks), materials, static geoms, one directional light and
+the visual settings, plus merged meshes (`MeshBatch`). `Mjcf.xml()` returns the model text
+(`mjcf_model` the element tree, for `dm_control.mjcf.Physics.from_mjcf_model`). Attribute
+values go in as MJCF text (`fmt`: 5 significant digits), so the compiled model does not depend
+on how dm_control prints numbers.
 
 Speed: the software renderer (Mesa llvmpipe) pays per draw call and per triangle, so static
 scenery of one colour is merged into one mesh (`Mjcf.batch`: boxes, roofs, cylinders, cones,
@@ -11,10 +14,10 @@ low-poly ellipsoids with explicit faces and normals), and primitive tessellation
 
 from __future__ import annotations
 
-import copy
 import math
-import xml.etree.ElementTree as ET
 from collections.abc import Sequence
+
+from dm_control import mjcf
 
 Vec = Sequence[float]
 
@@ -54,38 +57,33 @@ class Mjcf:
     """Accumulates assets and world geoms; every geom gets a unique name."""
 
     def __init__(self, model_name: str, *, offwidth: int = 640, offheight: int = 480) -> None:
-        self.root = ET.Element("mujoco", model=model_name)
-        ET.SubElement(self.root, "compiler", angle="radian")
-        ET.SubElement(self.root, "option", timestep="0.01")
-        self.visual = ET.SubElement(self.root, "visual")
-        ET.SubElement(self.visual, "global", offwidth=str(offwidth), offheight=str(offheight))
-        ET.SubElement(
-            self.visual,
-            "quality",
-            shadowsize="0",
-            offsamples="0",
-            numslices="10",
-            numstacks="5",
-            numquads="1",
+        self.root = mjcf.RootElement(model=model_name)
+        self.root.compiler.angle = "radian"
+        self.root.option.timestep = "0.01"
+        getattr(self.root.visual, "global").set_attributes(
+            offwidth=str(offwidth), offheight=str(offheight)
         )
-        self.asset = ET.SubElement(self.root, "asset")
-        self.world = ET.SubElement(self.root, "worldbody")
+        self.root.visual.quality.set_attributes(
+            shadowsize="0", offsamples="0", numslices="10", numstacks="5", numquads="1"
+        )
         self._count: dict[str, int] = {}
         self.geom_names: list[str] = []
         self._batches: dict[str, MeshBatch] = {}
+        self._flushed: set[str] = set()
 
     # ---- visual ------------------------------------------------------------------------------
     def set_view(self, *, near: float, far: float, extent: float = 100.0) -> None:
         """Clipping planes in metres (MuJoCo stores them as fractions of the model extent)."""
-        ET.SubElement(self.root, "statistic", extent=fmt(extent), center="0 0 0")
-        ET.SubElement(
-            self.visual, "map", znear=fmt(near / extent), zfar=fmt(far / extent), haze="0"
+        self.root.statistic.set_attributes(extent=fmt(extent), center="0 0 0")
+        self.root.visual.map.set_attributes(
+            znear=fmt(near / extent), zfar=fmt(far / extent), haze="0"
         )
 
     def headlight(self, ambient: float = 0.3) -> None:
         """The camera headlight only contributes ambient light (set per frame from omega)."""
-        a = fmt((ambient,) * 3)
-        ET.SubElement(self.visual, "headlight", ambient=a, diffuse="0 0 0", specular="0 0 0")
+        self.root.visual.headlight.set_attributes(
+            ambient=fmt((ambient,) * 3), diffuse="0 0 0", specular="0 0 0"
+        )
 
     # ---- assets ------------------------------------------------------------------------------
     def texture(
@@ -112,7 +110,7 @@ class Mjcf:
         }
         if mark is not None:
             attrs.update(mark=mark, markrgb=fmt(markrgb), random=fmt(random))
-        ET.SubElement(self.asset, "texture", attrs)
+        self.root.asset.add("texture", **attrs)
         return name
 
     def material(
@@ -138,20 +136,19 @@ class Mjcf:
         }
         if texture is not None:
             attrs.update(texture=texture, texrepeat=fmt(texrepeat), texuniform=fmt(texuniform))
-        ET.SubElement(self.asset, "material", attrs)
+        self.root.asset.add("material", **attrs)
         return name
 
     def mesh(self, name: str, vertices: Sequence[Vec]) -> str:
         """A convex mesh from its vertices (MuJoCo takes the convex hull)."""
         flat = [c for v in vertices for c in v]
-        ET.SubElement(self.asset, "mesh", name=name, vertex=fmt(flat))
+        self.root.asset.add("mesh", name=name, vertex=fmt(flat))
         return name
 
     # ---- world -------------------------------------------------------------------------------
     def sun(self) -> None:
         """One directional light without shadows (shadows cost ~40x per frame here)."""
-        ET.SubElement(
-            self.world,
+        self.root.worldbody.add(
             "light",
             name="sun",
             directional="true",
@@ -164,7 +161,7 @@ class Mjcf:
         )
 
     def camera(self, name: str = "eye", fovy: float = 45.0) -> None:
-        ET.SubElement(self.world, "camera", name=name, pos="0 0 1", fovy=fmt(fovy), mode="fixed")
+        self.root.worldbody.add("camera", name=name, pos="0 0 1", fovy=fmt(fovy), mode="fixed")
 
     def geom(
         self,
@@ -202,7 +199,7 @@ class Mjcf:
             attrs["quat"] = fmt(quat)
         elif yaw:
             attrs["quat"] = fmt(yaw_quat(yaw))
-        ET.SubElement(self.world, "geom", attrs)
+        self.root.worldbody.add("geom", **attrs)
         self.geom_names.append(name)
         return name
 
@@ -214,24 +211,30 @@ class Mjcf:
 
     def batch(self, name: str, rgba: Vec = (1, 1, 1, 1), material: str | None = None) -> MeshBatch:
         """The merged static mesh `name` (one colour or one material), created on first use."""
+        if name in self._flushed:
+            raise RuntimeError(f"mesh batch {name!r} was already written by xml()")
         if name not in self._batches:
             self._batches[name] = MeshBatch(name, tuple(rgba), material)
         return self._batches[name]
 
-    def xml(self) -> str:
-        root = copy.deepcopy(self.root)
-        asset, world = root.find("asset"), root.find("worldbody")
+    @property
+    def mjcf_model(self) -> mjcf.RootElement:
+        """The finished element tree (the merged meshes added once, at the end)."""
         for b in self._batches.values():
-            if not b.faces:
+            if b.name in self._flushed or not b.faces:
                 continue
-            ET.SubElement(asset, "mesh", b.mesh_attrs())
+            self.root.asset.add("mesh", **b.mesh_attrs())
             attrs = {"name": f"{b.name}_0", "type": "mesh", "mesh": b.name}
             if b.material is not None:
                 attrs["material"] = b.material
             else:
                 attrs["rgba"] = fmt(b.rgba)
-            ET.SubElement(world, "geom", attrs, contype="0", conaffinity="0")
-        return ET.tostring(root, encoding="unicode")
+            self.root.worldbody.add("geom", **attrs, contype="0", conaffinity="0")
+            self._flushed.add(b.name)
+        return self.root
+
+    def xml(self) -> str:
+        return self.mjcf_model.to_xml_string()
 
 
 class MeshBatch:
