@@ -228,7 +228,7 @@ def test_safety_loss_trains_the_controller_through_the_fused_chain():
     task = CoupledToyLaneTask()
     gen, ctrl = additive_pair(seed=7)
     loss = SafetyLoss(gen, ctrl, task, horizon=3, bounds="crown")
-    assert isinstance(loss._composed[0], FusedPerceptionController)
+    assert isinstance(loss.reach._composed[0], FusedPerceptionController)
     states = (torch.rand(8, 2, dtype=F64) * 2 - 1) * torch.tensor([0.5, 0.1], dtype=F64)
     from tensordict import TensorDict
 
@@ -238,7 +238,7 @@ def test_safety_loss_trains_the_controller_through_the_fused_chain():
     assert all(torch.isfinite(gr).all() for gr in fused_grads)
     assert any(gr.abs().sum() > 0 for gr in fused_grads)
     ctrl.zero_grad()
-    loss._composed = (PerceptionController(loss.generator, ctrl),)
+    loss.reach._composed = (PerceptionController(loss.generator, ctrl),)
     loss(td.clone())["loss_safety"].backward()
     for a, p in zip(fused_grads, ctrl.parameters()):
         assert torch.allclose(a, p.grad, rtol=1e-6, atol=1e-9)
