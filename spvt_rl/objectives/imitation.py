@@ -20,7 +20,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.objectives import LossModule
 
-from spvt_rl.objectives.safety import check_eval_batchnorm, frozen_copy
+from spvt_rl.objectives.safety import check_eval_batchnorm, frozen_copy, read_states
 from spvt_rl.tasks.base import Task
 
 TARGETS = ("expert", "anchor")
@@ -92,17 +92,7 @@ class ImitationLoss(LossModule):
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        states = tensordict.get(self.tensor_keys.state, None)
-        if states is None:
-            raise KeyError(
-                f"ImitationLoss reads initial states from {self.tensor_keys.state!r}, which the input "
-                f"TensorDict lacks (keys: {list(tensordict.keys(True, True))}); see set_keys()"
-            )
-        if states.ndim != 2 or states.shape[1] != self.task.state_dim:
-            raise ValueError(
-                f"ImitationLoss expects {self.tensor_keys.state!r} of shape [B, "
-                f"{self.task.state_dim}], got {tuple(states.shape)}"
-            )
+        states = read_states(tensordict, self.tensor_keys.state, self.task, "ImitationLoss")
         check_eval_batchnorm(self.controller, "the controller")
         image = tensordict.get(self.tensor_keys.image, None)
         if image is None:

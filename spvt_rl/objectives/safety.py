@@ -65,6 +65,24 @@ def check_eval_batchnorm(module: nn.Module, what: str) -> None:
             )
 
 
+def read_states(tensordict: TensorDictBase, key: NestedKey, task: Task, owner: str) -> Tensor:
+    """The [B, state_dim] finite states a loss reads under `key`, with errors that name the
+    key and the loss (`owner`)."""
+    states = tensordict.get(key, None)
+    if states is None:
+        raise KeyError(
+            f"{owner} reads initial states from {key!r}, which the input TensorDict lacks "
+            f"(keys: {list(tensordict.keys(True, True))}); see set_keys()"
+        )
+    if states.ndim != 2 or states.shape[1] != task.state_dim:
+        raise ValueError(
+            f"{owner} expects {key!r} of shape [B, {task.state_dim}], got {tuple(states.shape)}"
+        )
+    if not torch.isfinite(states).all():
+        raise ValueError(f"{key!r} contains NaN or infinite states")
+    return states
+
+
 class SafetyLoss(LossModule):
     """Differentiable K-step reachability loss; see the module docstring.
 
@@ -165,19 +183,7 @@ class SafetyLoss(LossModule):
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        states = tensordict.get(self.tensor_keys.state, None)
-        if states is None:
-            raise KeyError(
-                f"SafetyLoss reads initial states from {self.tensor_keys.state!r}, which the input "
-                f"TensorDict lacks (keys: {list(tensordict.keys(True, True))}); see set_keys()"
-            )
-        if states.ndim != 2 or states.shape[1] != self.task.state_dim:
-            raise ValueError(
-                f"SafetyLoss expects {self.tensor_keys.state!r} of shape [B, "
-                f"{self.task.state_dim}], got {tuple(states.shape)}"
-            )
-        if not torch.isfinite(states).all():
-            raise ValueError(f"{self.tensor_keys.state!r} contains NaN or infinite states")
+        states = read_states(tensordict, self.tensor_keys.state, self.task, "SafetyLoss")
         lo, hi, steps = self.reach_bounds(states)
         sig_lo, sig_hi = self.task.safety_score_bounds(lo, hi)
         if not (torch.isfinite(sig_lo).all() and torch.isfinite(sig_hi).all()):

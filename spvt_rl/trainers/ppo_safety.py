@@ -29,16 +29,15 @@ from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from tqdm.auto import tqdm
 
-from spvt_rl import atomic
 from spvt_rl.config import to_container
 from spvt_rl.loggers import log_scalars
-from spvt_rl.models.checkpoint import load_checkpoint
 from spvt_rl.objectives import SafetyLoss
 from spvt_rl.runtime import derived_seed
 from spvt_rl.tasks.base import Task
 from spvt_rl.tasks.env import make_task_env
 from spvt_rl.trainers.curriculum import Curriculum
 from spvt_rl.trainers.ppo_common import make_collector, make_ppo_modules, ppo_update
+from spvt_rl.trainers.resumable import Resumable
 from spvt_rl.trainers.supervised import (
     AdaptiveSettings,
     StateDraw,
@@ -98,8 +97,11 @@ class PPOSafetySettings:
         return self.total_steps // self.frames_per_batch
 
 
-class PPOSafetySPVT:
+class PPOSafetySPVT(Resumable):
     """PPO + safety loop; `fit()` returns the trained controller (eval mode)."""
+
+    CHECKPOINT_KIND = "ppo-safety-spvt"
+    CHECKPOINT_WHAT = "a PPO + safety SPVT checkpoint"
 
     def __init__(
         self,
@@ -218,26 +220,6 @@ class PPOSafetySPVT:
             self.data.p_rule.target = float(self.reward_threshold)
         self.update = int(state["update"])
         self.frames = int(state["frames"])
-
-    def resume_from(self, path: Path) -> bool:
-        if not path.is_file():
-            return False
-        state = load_checkpoint(path, "train.resume checkpoint")
-        if state.get("kind") != "ppo-safety-spvt":
-            raise ValueError(f"{path} is not a PPO + safety SPVT checkpoint")
-        try:
-            self.load_state_dict(state["trainer"])
-        except (RuntimeError, KeyError, ValueError) as err:
-            raise ValueError(
-                f"checkpoint {path} does not match this run's controller/config: {err}"
-            ) from err
-        return True
-
-    def save(self) -> None:
-        if self.checkpoint is not None:
-            atomic.torch_save(
-                {"kind": "ppo-safety-spvt", "trainer": self.state_dict()}, self.checkpoint
-            )
 
     # ---- training ----------------------------------------------------------------------------
     def safety_term(self, minibatch: TensorDictBase) -> TensorDictBase:

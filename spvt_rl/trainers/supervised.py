@@ -26,14 +26,13 @@ from tensordict import TensorDict
 from torch import nn
 from tqdm.auto import tqdm
 
-from spvt_rl import atomic
 from spvt_rl.data.adaptive import AdaptiveTrainingSet, PTarget
 from spvt_rl.loggers import log_scalars
-from spvt_rl.models.checkpoint import load_checkpoint
 from spvt_rl.models.nuisance import LatentProjection
 from spvt_rl.objectives import ImitationLoss, SafetyLoss
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.curriculum import Curriculum
+from spvt_rl.trainers.resumable import Resumable
 
 StateDraw = Callable[[int, torch.Generator], torch.Tensor]
 PERF_IMAGES = ("generator", "dataset", "auto")
@@ -130,8 +129,11 @@ def set_rng_states(state: Mapping[str, Any], *generators: torch.Generator) -> No
         g.set_state(s)
 
 
-class SupervisedSPVT:
+class SupervisedSPVT(Resumable):
     """The supervised SPVT loop; `fit()` returns the trained controller (eval mode)."""
+
+    CHECKPOINT_KIND = "supervised-spvt"
+    CHECKPOINT_WHAT = "a supervised SPVT checkpoint"
 
     def __init__(
         self,
@@ -249,27 +251,6 @@ class SupervisedSPVT:
         self.history = [dict(h) for h in state["history"]]
         self.perf_threshold = float(state["perf_threshold"])
         self.epoch = int(state["epoch"])
-
-    def resume_from(self, path: Path) -> bool:
-        """Load `path` when it exists; True if training continues from it."""
-        if not path.is_file():
-            return False
-        state = load_checkpoint(path, "train.resume checkpoint")
-        if state.get("kind") != "supervised-spvt":
-            raise ValueError(f"{path} is not a supervised SPVT checkpoint")
-        try:
-            self.load_state_dict(state["trainer"])
-        except (RuntimeError, KeyError, ValueError) as err:
-            raise ValueError(
-                f"checkpoint {path} does not match this run's controller/config: {err}"
-            ) from err
-        return True
-
-    def save(self) -> None:
-        if self.checkpoint is not None:
-            atomic.torch_save(
-                {"kind": "supervised-spvt", "trainer": self.state_dict()}, self.checkpoint
-            )
 
     # ---- training ----------------------------------------------------------------------------
     def train_epoch(self) -> dict[str, float]:

@@ -1,0 +1,51 @@
+"""Checkpoint save / resume shared by the SPVT trainers (`train.resume`, killed runs)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from spvt_rl import atomic
+from spvt_rl.models.checkpoint import load_checkpoint
+
+
+class Resumable:
+    """`save()` writes `{"kind": CHECKPOINT_KIND, "trainer": state_dict()}` atomically to
+    `self.checkpoint` (None: no checkpoints); `resume_from(path)` loads one back and says
+    clearly when the file is another trainer's or does not fit this run's controller/config.
+
+    Subclasses set `CHECKPOINT_KIND` and `CHECKPOINT_WHAT` (words for the error) and provide
+    `state_dict` / `load_state_dict`.
+    """
+
+    CHECKPOINT_KIND: str
+    CHECKPOINT_WHAT: str
+    checkpoint: Path | None
+
+    def state_dict(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        raise NotImplementedError
+
+    def resume_from(self, path: Path) -> bool:
+        """Load `path` when it exists; True if training continues from it."""
+        if not path.is_file():
+            return False
+        state = load_checkpoint(path, "train.resume checkpoint")
+        if state.get("kind") != self.CHECKPOINT_KIND:
+            raise ValueError(f"{path} is not {self.CHECKPOINT_WHAT}")
+        try:
+            self.load_state_dict(state["trainer"])
+        except (RuntimeError, KeyError, ValueError) as err:
+            raise ValueError(
+                f"checkpoint {path} does not match this run's controller/config: {err}"
+            ) from err
+        return True
+
+    def save(self) -> None:
+        if self.checkpoint is not None:
+            atomic.torch_save(
+                {"kind": self.CHECKPOINT_KIND, "trainer": self.state_dict()}, self.checkpoint
+            )
