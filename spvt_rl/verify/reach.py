@@ -44,6 +44,7 @@ from torch import Tensor, nn
 from spvt_rl.bounds import InputRows, compute_bounds
 from spvt_rl.models.closed_loop import perception_module
 from spvt_rl.tasks.base import Task
+from spvt_rl.verify.dynamics_only import dynamics_only_reach
 from spvt_rl.verify.fusion import bound_composition
 from spvt_rl.verify.split import DEFAULT_MAX_PIECES, check_split, merge_pieces, split_boxes
 
@@ -373,6 +374,7 @@ def reach(
     split_widths: Sequence[float | None] | None = None,
     max_pieces: int = DEFAULT_MAX_PIECES,
     on_step: Callable[[int], None] | None = None,
+    stop_when_decided: bool = False,
     **bound_options: Any,
 ) -> ReachResult:
     """K steps of sound reachable boxes from [s0_lo, s0_hi] ([B, state_dim]); see the module
@@ -381,7 +383,10 @@ def reach(
     grid of smaller pieces and takes the hull of their next boxes (`spvt_rl.verify.split`,
     at most `max_pieces` pieces per box and step);
     `bound_options` go to `compute_bounds` (e.g. max_batch); `on_step(k)` is called after each
-    step (progress bars)."""
+    step (progress bars). `stop_when_decided`: once the dynamics-only reach from a state's box
+    (any action, `spvt_rl.verify.dynamics_only`) stays safe up to step K, the state is safe for
+    K steps under every controller: it counts K and is bounded no further (sound; its boxes
+    after that step are not computed, `propagated` is False there)."""
     _check_inputs(task, s0_lo, s0_hi, K)
     _check_eval_mode(generator, controller)
     check_controller_output(controller, task)
@@ -392,12 +397,13 @@ def reach(
         return _reach(
             generator, controller, task, s0_lo, s0_hi, int(K), method, image_eps,
             on_step, bool(coupled), (split, int(max_pieces)), bound_options,
+            bool(stop_when_decided),
         )  # fmt: skip
 
 
 def _reach(
     generator, controller, task, s0_lo, s0_hi, K, method, image_eps, on_step, coupled, split,
-    opts,
+    opts, stop_when_decided,
 ):  # fmt: skip
     batch, device = s0_lo.shape[0], s0_lo.device
     lo, hi = s0_lo, s0_hi
@@ -437,6 +443,14 @@ def _reach(
         masks.append(mask)
         steps[idx[ok]] = k + 1
         active[idx[~ok]] = False
+        if stop_when_decided and k + 1 < K and bool(ok.any()):
+            live = idx[ok]
+            rest = dynamics_only_reach(
+                task, lo[live], hi[live], K - k - 1, split_widths=split[0], max_pieces=split[1]
+            )  # the dynamics alone keep these boxes safe to step K: any controller does
+            decided = live[rest.verified_steps >= K - k - 1]
+            steps[decided] = K
+            active[decided] = False
         if on_step is not None:
             on_step(k)
     empty = lo.new_empty(0, batch, a_dim)

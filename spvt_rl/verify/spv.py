@@ -193,8 +193,9 @@ def run_spv(
     reach chunks (`resolve_workers`: `auto` is one per torch thread on a CPU).
     `skip_decided`: a state that the dynamics-only reach already verifies for all K steps is
     safe under *any* action sequence, so under every controller: its count is K without a
-    controller reach (sound; the same certificate or a better one, at a fraction of the cost
-    where the dynamics decide many states).
+    controller reach; likewise a state whose controller box at some step the dynamics alone
+    keep safe up to K (`reach(stop_when_decided=True)`). Sound; the same certificate or a
+    better one, at a fraction of the cost where the dynamics decide many states.
     `falsify_options=None` uses the defaults; `{"enabled": False}` skips falsification. Raises
     `SoundnessError` (after writing the files) if a verified state is falsified.
     """
@@ -229,8 +230,8 @@ def run_spv(
                 steps[~decided] = verify_controller(
                     gen, ctrl, task, states[undecided], K, method, image_eps=image_eps,
                     chunk_size=chunk_size, bound_options=bound_options, progress=progress,
-                    desc=f"reach {name}", coupled=coupled, reach_options=reach_options,
-                    pool=pool,
+                    desc=f"reach {name}", coupled=coupled, pool=pool,
+                    reach_options={**dict(reach_options or {}), "stop_when_decided": skip_decided},
                 )  # fmt: skip
             seconds = {"reach": time.perf_counter() - t0}
             if pool is None:  # (the pool's processes' CPU time is not this process's)

@@ -34,8 +34,11 @@ import torch
 from torch import Tensor, nn
 
 from spvt_rl.tasks.base import Task
+from spvt_rl.verify.dynamics_only import (
+    dynamics_only_reach,
+)
 from spvt_rl.verify.reach import action_bounds
-from spvt_rl.verify.split import DEFAULT_MAX_PIECES, check_split, merge_pieces, split_boxes
+from spvt_rl.verify.split import DEFAULT_MAX_PIECES
 
 VACUOUS_TOLERANCE = 0.01
 WIDTH_SAMPLES = 64
@@ -46,72 +49,7 @@ VACUOUS_TEXT = (
 _SAMPLED_IMAGES_PER_BATCH = 4096
 
 
-# ---- the dynamics-only reach -------------------------------------------------------------------
-@dataclass
-class DynamicsOnlyReach:
-    """State boxes [K+1, B, state_dim] when every step may take any action in [-1, 1], and the
-    verified-step count per sample [B] (same convention as `ReachResult`; unsafe boxes freeze)."""
-
-    lower: Tensor
-    upper: Tensor
-    verified_steps: Tensor
-
-
-def full_action_box(task: Task, n: int, like: Tensor) -> tuple[Tensor, Tensor]:
-    """The whole controller-output range (`task.output_range`, [-1, 1]) for n samples; `reach`
-    refuses controllers whose output is not bounded to it, so this box holds every action."""
-    low, high = task.output_range
-    ones = like.new_ones(n, task.action_dim)
-    return ones * float(low), ones * float(high)
-
-
-def dynamics_only_step(
-    task: Task, lo: Tensor, hi: Tensor, widths: Tensor | None, max_pieces: int
-) -> tuple[Tensor, Tensor]:
-    """Next state box under any action in the full range, on a grid of pieces when `widths`."""
-    if widths is None:
-        return task.step_bounds(lo, hi, *full_action_box(task, lo.shape[0], lo))
-    p_lo, p_hi, owner = split_boxes(lo, hi, widths, max_pieces)
-    n_lo, n_hi = task.step_bounds(p_lo, p_hi, *full_action_box(task, p_lo.shape[0], p_lo))
-    return merge_pieces(n_lo, n_hi, owner, lo.shape[0])
-
-
-def _safe_rows(task: Task, lo: Tensor, hi: Tensor) -> Tensor:
-    finite = torch.isfinite(lo).all(dim=1) & torch.isfinite(hi).all(dim=1)
-    return task.box_is_safe(lo, hi) & finite
-
-
-def dynamics_only_reach(
-    task: Task,
-    s0_lo: Tensor,
-    s0_hi: Tensor,
-    K: int,
-    *,
-    split_widths: Sequence[float | None] | None = None,
-    max_pieces: int = DEFAULT_MAX_PIECES,
-) -> DynamicsOnlyReach:
-    """K steps of sound boxes from [s0_lo, s0_hi] with the action box the full range."""
-    widths = check_split(split_widths, task.state_dim, max_pieces)
-    lo, hi = s0_lo, s0_hi
-    active = _safe_rows(task, lo, hi)
-    steps = torch.where(active, 0, -1).to(torch.long)
-    los, his = [lo], [hi]
-    with torch.no_grad():
-        for k in range(int(K)):
-            idx = active.nonzero(as_tuple=True)[0]
-            if idx.numel():
-                n_lo, n_hi = dynamics_only_step(
-                    task, lo.index_select(0, idx), hi.index_select(0, idx), widths, max_pieces
-                )
-                ok = _safe_rows(task, n_lo, n_hi)
-                lo, hi = lo.index_copy(0, idx, n_lo), hi.index_copy(0, idx, n_hi)
-                steps[idx[ok]] = k + 1
-                active[idx[~ok]] = False
-            los.append(lo)
-            his.append(hi)
-    return DynamicsOnlyReach(torch.stack(los), torch.stack(his), steps)
-
-
+# ---- the dynamics-only reach (spvt_rl.verify.dynamics_only) ------------------------------------
 def dynamics_only_steps(
     task: Task, states: Tensor, K: int, reach_options: Mapping[str, Any] | None = None
 ) -> np.ndarray:

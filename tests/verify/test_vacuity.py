@@ -9,13 +9,13 @@ import pytest
 import torch
 
 from spvt_rl.models.controller import MLPController
+from spvt_rl.verify.dynamics_only import dynamics_only_reach
 from spvt_rl.verify.reach import reach
 from spvt_rl.verify.report import SUMMARY_JSON, ControllerSPV, read_curve_csv, write_spv_report
 from spvt_rl.verify.spv import run_spv
 from spvt_rl.verify.vacuity import (
     VACUOUS_TEXT,
     action_widths,
-    dynamics_only_reach,
     dynamics_only_steps,
     latent_samples,
     vacuity,
@@ -184,7 +184,7 @@ def test_older_curve_files_read_with_nan_dynamics_only(tmp_path):
 
 def test_states_the_dynamics_decide_skip_the_controller_reach(toy_task, toy_models, tmp_path):
     """With `skip_decided` a state that the dynamics-only reach verifies for all K steps counts
-    K without a controller reach; every other state keeps exactly its own reach count."""
+    K without a controller reach; a state the run does not decide keeps its own reach count."""
     gen, ctrl = toy_models
     states = _states(toy_task, 40)
     K = 6
@@ -196,7 +196,30 @@ def test_states_the_dynamics_decide_skip_the_controller_reach(toy_task, toy_mode
     fast = run_spv(gen, {"toy": ctrl}, toy_task, states, K, "crown", tmp_path,
                    progress=False)["toy"]  # fmt: skip
     assert (fast.verified_steps[decided] == K).all()
-    assert np.array_equal(fast.verified_steps[~decided], full.verified_steps[~decided])
     assert (fast.verified_steps >= full.verified_steps).all()
+    short = fast.verified_steps < K  # never decided: the same reach, the same count
+    assert np.array_equal(fast.verified_steps[short], full.verified_steps[short])
     summary = (tmp_path / "summary.md").read_text()
     assert f"{int(decided.sum())} of {len(decided)} verified for all K = {K} steps" in summary
+
+
+def test_reach_stops_where_the_dynamics_decide(toy_task, toy_models):
+    """`stop_when_decided`: a state whose box the dynamics alone keep safe to step K counts K
+    and is bounded no further; no sampled closed loop from such a state leaves the safe set,
+    and every state it does not decide gets the plain reach's count."""
+    gen, ctrl = toy_models
+    states = _states(toy_task, 40)
+    K = 12
+    full = reach(gen, ctrl, toy_task, states, states, K, "crown")
+    fast = reach(gen, ctrl, toy_task, states, states, K, "crown", stop_when_decided=True)
+    a, b = full.verified_steps.numpy(), fast.verified_steps.numpy()
+    stopped = (fast.propagated[1:].sum(0) < K).numpy() & (b == K)
+    assert stopped.any() and (b >= a).all() and np.array_equal(a[b < K], b[b < K])
+    g = torch.Generator().manual_seed(5)
+    with torch.no_grad():
+        for _ in range(20):
+            s = states.clone()
+            for _ in range(K):
+                z = toy_task.sample_latent(states.shape[0], g).to(F64)
+                s = toy_task.step(s, ctrl(gen(z, toy_task.condition(s))))
+                assert bool(toy_task.box_is_safe(s, s)[torch.as_tensor(b == K)].all())
