@@ -7,7 +7,8 @@ truncates it after `episode_length` steps. Observations:
 
 * "image" [N, 1, H, W] in [-1, 1]: from the task's true camera h(s, omega) (`obs="camera"`; one
   omega per episode, advanced along the trajectory, fresh sensor noise every frame) or from a
-  generator g(z, condition(s)) with a fresh z ~ U(latent box) every step (`obs="generator"`);
+  generator g(z, condition(s)) with a fresh z ~ U(latent box) every step (`obs="generator"`,
+  through the chain's `spvt_rl.models.chain.generator_module`);
 * "state" [N, state_dim]: the true state (SI units) for logging and for the safety loss; a
   controller must not read it.
 
@@ -26,6 +27,7 @@ from torch import nn
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from spvt_rl.models.chain import generator_module
 from spvt_rl.tasks.base import Task
 
 OBS_MODES = ("camera", "generator")
@@ -69,6 +71,7 @@ class SPVTEnv(EnvBase):
                 raise ValueError('obs="generator" needs a generator module g(z, condition)')
             self.generator = generator.to(self.device).eval()
             self._check_generator()
+            self._generator_module = generator_module(self.generator, task.condition)
         self._make_specs()
         self._state = torch.zeros(self.num_envs, task.state_dim, device=self.device)
         self._steps = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
@@ -123,8 +126,9 @@ class SPVTEnv(EnvBase):
             omega["noise_seed"] = torch.randint(0, 2**62, (len(rows),), generator=self.rng)
             return self.camera.render(states, omega=omega).to(self.device)
         z = self.task.sample_latent(len(rows), generator=self.rng, device=self.device)
-        with torch.no_grad():
-            image = self.generator(z, self.task.condition(states))
+        with torch.no_grad():  # the chain's generator module: (state, latent) -> image
+            td = TensorDict({"state": states, "latent": z}, batch_size=[len(rows)])
+            image = self._generator_module(td)["image"]
         return image.clamp(-1.0, 1.0).to(torch.float32)
 
     def _output(self, done: torch.Tensor, terminated: torch.Tensor, truncated: torch.Tensor):
