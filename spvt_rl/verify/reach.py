@@ -384,9 +384,10 @@ def reach(
     at most `max_pieces` pieces per box and step);
     `bound_options` go to `compute_bounds` (e.g. max_batch); `on_step(k)` is called after each
     step (progress bars). `stop_when_decided`: once the dynamics-only reach from a state's box
-    (any action, `spvt_rl.verify.dynamics_only`) stays safe up to step K, the state is safe for
-    K steps under every controller: it counts K and is bounded no further (sound; its boxes
-    after that step are not computed, `propagated` is False there)."""
+    (any action, `spvt_rl.verify.dynamics_only`) stays safe up to step K, from the initial box
+    or a later one, the state is safe for K steps under every controller: it counts K and is
+    bounded no further (sound; its boxes after that step are not computed, `propagated` is
+    False there)."""
     _check_inputs(task, s0_lo, s0_hi, K)
     _check_eval_mode(generator, controller)
     check_controller_output(controller, task)
@@ -399,6 +400,19 @@ def reach(
             on_step, bool(coupled), (split, int(max_pieces)), bound_options,
             bool(stop_when_decided),
         )  # fmt: skip
+
+
+def _stop_decided(task, lo, hi, rows, remaining, split, steps, active, K) -> None:
+    """Rows whose boxes the dynamics-only reach keeps safe for the `remaining` steps are safe
+    to step K under any controller: count K, stop bounding them (in place)."""
+    if rows.numel() == 0:
+        return
+    rest = dynamics_only_reach(
+        task, lo[rows], hi[rows], remaining, split_widths=split[0], max_pieces=split[1]
+    )
+    decided = rows[rest.verified_steps >= remaining]
+    steps[decided] = K
+    active[decided] = False
 
 
 def _reach(
@@ -416,6 +430,8 @@ def _reach(
     # one composition for all steps: its bound graph is traced once (a fused module fits its
     # pixel offsets to each step's boxes in place)
     module = perception_module(generator, controller, task.latent_bound) if image_eps == 0 else None
+    if stop_when_decided and K > 0:  # states the dynamics decide before any bound pass
+        _stop_decided(task, lo, hi, active.nonzero(as_tuple=True)[0], K, split, steps, active, K)
     for k in range(K):
         idx = active.nonzero(as_tuple=True)[0]
         if idx.numel() == 0:
@@ -443,14 +459,8 @@ def _reach(
         masks.append(mask)
         steps[idx[ok]] = k + 1
         active[idx[~ok]] = False
-        if stop_when_decided and k + 1 < K and bool(ok.any()):
-            live = idx[ok]
-            rest = dynamics_only_reach(
-                task, lo[live], hi[live], K - k - 1, split_widths=split[0], max_pieces=split[1]
-            )  # the dynamics alone keep these boxes safe to step K: any controller does
-            decided = live[rest.verified_steps >= K - k - 1]
-            steps[decided] = K
-            active[decided] = False
+        if stop_when_decided and k + 1 < K:
+            _stop_decided(task, lo, hi, idx[ok], K - k - 1, split, steps, active, K)
         if on_step is not None:
             on_step(k)
     empty = lo.new_empty(0, batch, a_dim)

@@ -191,10 +191,10 @@ def run_spv(
 
     `reach_options` go to `reach` (split_widths, max_pieces); `workers` processes share the
     reach chunks (`resolve_workers`: `auto` is one per torch thread on a CPU).
-    `skip_decided`: a state that the dynamics-only reach already verifies for all K steps is
-    safe under *any* action sequence, so under every controller: its count is K without a
-    controller reach; likewise a state whose controller box at some step the dynamics alone
-    keep safe up to K (`reach(stop_when_decided=True)`). Sound; the same certificate or a
+    `skip_decided` (`reach(stop_when_decided=True)`): a state that the dynamics-only reach
+    verifies for all K steps, from its initial point or from its controller box at some step,
+    is safe under *any* action sequence, so under every controller: it counts K and is bounded
+    no further. Sound; the same certificate or a
     better one, at a fraction of the cost where the dynamics decide many states.
     `falsify_options=None` uses the defaults; `{"enabled": False}` skips falsification. Raises
     `SoundnessError` (after writing the files) if a verified state is falsified.
@@ -217,22 +217,19 @@ def run_spv(
     t_dyn = time.perf_counter()
     dyn_steps = dynamics_only_steps(task, states, K, reach_options)
     t_dyn = time.perf_counter() - t_dyn
-    decided = dyn_steps >= K if skip_decided else np.zeros(len(dyn_steps), dtype=bool)
-    undecided = torch.as_tensor(~decided, device=device)
+    decided_at_start = int((dyn_steps >= K).sum())  # what reach's stop_when_decided drops first
     results: dict[str, ControllerSPV] = {}
     errors: list[str] = []
     with reach_pool(n_workers) as pool:
         for name, controller in controllers.items():
             ctrl = _prepare(controller, dtype, device)
             t0, c0 = time.perf_counter(), time.process_time()
-            steps = np.full(len(dyn_steps), K, dtype=np.int64)
-            if bool(undecided.any()):
-                steps[~decided] = verify_controller(
-                    gen, ctrl, task, states[undecided], K, method, image_eps=image_eps,
-                    chunk_size=chunk_size, bound_options=bound_options, progress=progress,
-                    desc=f"reach {name}", coupled=coupled, pool=pool,
-                    reach_options={**dict(reach_options or {}), "stop_when_decided": skip_decided},
-                )  # fmt: skip
+            steps = verify_controller(
+                gen, ctrl, task, states, K, method, image_eps=image_eps, chunk_size=chunk_size,
+                bound_options=bound_options, progress=progress, desc=f"reach {name}",
+                coupled=coupled, pool=pool,
+                reach_options={**dict(reach_options or {}), "stop_when_decided": skip_decided},
+            )  # fmt: skip
             seconds = {"reach": time.perf_counter() - t0}
             if pool is None:  # (the pool's processes' CPU time is not this process's)
                 seconds["reach CPU"] = time.process_time() - c0
@@ -265,8 +262,9 @@ def run_spv(
             "state splitting": describe_split(reach_options),
             "dynamics-only reach": f"any action in [-1, 1], interval step, {t_dyn:.2f} s",
             "states the dynamics decide": (
-                f"{int(decided.sum())} of {len(decided)} verified for all K = {K} steps under "
-                "any action: count K, no controller reach"
+                f"{decided_at_start} of {len(dyn_steps)} verified for all K = {K} steps under "
+                "any action: count K, no controller reach (and states whose box the dynamics "
+                "alone keep safe to step K are bounded no further)"
                 if skip_decided
                 else "not skipped (every state's controller reach is bounded)"
             ),
