@@ -39,10 +39,18 @@ def config_dir() -> Path:
 
 def compose(overrides: Sequence[str] = ()) -> DictConfig:
     """Compose the primary config with command-line style overrides (for tests and notebooks)."""
-    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        cfg = hydra_compose(config_name="config", overrides=list(overrides))
+    cfg = _compose_unchecked(overrides)
     validate(cfg)
     return cfg
+
+
+def _compose_unchecked(overrides: Sequence[str]) -> DictConfig:
+    """The composed config before the entry point's schema check (inside a Hydra run its
+    GlobalHydra composes, outside one a fresh initialisation)."""
+    if GlobalHydra.instance().is_initialized():
+        return hydra_compose(config_name="config", overrides=list(overrides))
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        return hydra_compose(config_name="config", overrides=list(overrides))
 
 
 #: config-group option names (file names under conf/<group>/): safe inside an override string
@@ -69,10 +77,7 @@ def compose_with(
         if not _OPTION_NAME.fullmatch(str(option)):
             raise ValueError(f"{group}={option!r} is not the name of a conf/{group}/ option")
     overrides = [*(f"{group}={option}" for group, option in choices.items()), *overrides]
-    if GlobalHydra.instance().is_initialized():
-        cfg = hydra_compose(config_name="config", overrides=overrides)
-    else:
-        cfg = compose(overrides)
+    cfg = _compose_unchecked(overrides)
     for key, value in values.items():
         OmegaConf.update(cfg, key, value, merge=False)
     validate(cfg)
