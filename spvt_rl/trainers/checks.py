@@ -1,5 +1,6 @@
 """Quick checks of a controller on generator images: imitation error and the closed loop
-under g, reported beside the SPV figures of a training run."""
+under g, reported beside the SPV figures of a training run; and the error a trainer raises when
+it cannot train on a task at all."""
 
 from __future__ import annotations
 
@@ -8,6 +9,11 @@ from torch import Tensor, nn
 
 from spvt_rl.runtime import make_generator
 from spvt_rl.tasks.base import Task
+
+
+class TrainingInfeasible(RuntimeError):
+    """A trainer that cannot run on this task (e.g. VSRL on inputs it cannot verify); the
+    comparison records the reason instead of a result."""
 
 
 def imitation_error(

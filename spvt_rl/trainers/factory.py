@@ -1,4 +1,5 @@
-"""The SPVT trainer a config asks for (`trainer.kind`: supervised or ppo)."""
+"""The trainer a config asks for (`trainer.kind`): SPVT (supervised, ppo) or a baseline
+(sac_rcbf, respo, vsrl)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,10 @@ from spvt_rl.tasks.base import Task
 from spvt_rl.tasks.rollout import has_camera
 from spvt_rl.trainers.curriculum import Curriculum
 from spvt_rl.trainers.ppo_safety import PPOSafetySPVT
+from spvt_rl.trainers.respo import RESPOTrainer
+from spvt_rl.trainers.sac_rcbf import SACRCBFTrainer
 from spvt_rl.trainers.supervised import AdaptiveSettings, SupervisedSettings, SupervisedSPVT
+from spvt_rl.trainers.vsrl import VSRLTrainer, check_whole_input
 from spvt_rl.verify.states import StateDraw
 
 
@@ -35,25 +39,43 @@ def build_trainer(
     checkpoint: Path,
     logger: Any,
     image_eps: float,
-) -> SupervisedSPVT | PPOSafetySPVT:
+) -> SupervisedSPVT | PPOSafetySPVT | SACRCBFTrainer | RESPOTrainer | VSRLTrainer:
     """The configured trainer, starting from `anchor`, drawing training states from `draw`."""
     kind = str(cfg.trainer.kind)
     bound_options = to_container(cfg.loss.get("bound_options")) or {}
-    if kind == "supervised":
+    if kind == "vsrl":
+        check_whole_input(task, int(cfg.trainer.max_input_dim))
+    if kind in ("supervised", "vsrl"):
         settings = SupervisedSettings.from_mapping({**_merged(cfg), "image_eps": image_eps})
         curriculum = Curriculum.from_config(to_container(cfg.curriculum), total=settings.epochs)
+        adaptive = AdaptiveSettings.from_mapping(to_container(cfg.adaptive))
+        common = {
+            "seed": derived_seed(int(cfg.seed), "spvt-train"), "checkpoint": checkpoint,
+            "logger": logger, "bound_options": bound_options,
+        }  # fmt: skip
+        if kind == "vsrl":
+            return VSRLTrainer.from_config(
+                cfg, task, generator, anchor, settings, adaptive, curriculum, draw, **common,
+                perf_data=perf_pairs(cfg, task, settings),
+            )  # fmt: skip
         return SupervisedSPVT(
-            task, generator, anchor, settings,
-            AdaptiveSettings.from_mapping(to_container(cfg.adaptive)), curriculum, draw,
-            seed=derived_seed(int(cfg.seed), "spvt-train"), checkpoint=checkpoint,
-            logger=logger, bound_options=bound_options, perf_data=perf_pairs(cfg, task, settings),
+            task, generator, anchor, settings, adaptive, curriculum, draw, **common,
+            perf_data=perf_pairs(cfg, task, settings),
         )  # fmt: skip
     if kind == "ppo":
         return PPOSafetySPVT.from_config(
             cfg, task, generator, anchor, draw, checkpoint=checkpoint, logger=logger,
             image_eps=image_eps, bound_options=bound_options,
         )  # fmt: skip
-    raise ValueError(f"unknown trainer.kind {kind!r}; choose supervised or ppo")
+    baselines = {"sac_rcbf": SACRCBFTrainer, "respo": RESPOTrainer}
+    if kind in baselines:
+        return baselines[kind].from_config(
+            cfg, task, generator, anchor, seed=derived_seed(int(cfg.seed), f"baseline-{kind}"),
+            checkpoint=checkpoint, logger=logger,
+        )  # fmt: skip
+    raise ValueError(
+        f"unknown trainer.kind {kind!r}; choose supervised, ppo, sac_rcbf, respo or vsrl"
+    )
 
 
 def perf_pairs(

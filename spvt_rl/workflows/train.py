@@ -78,6 +78,13 @@ def verify_overrides(cfg: DictConfig, task: Task) -> list[str]:
     return keep
 
 
+def trained_name(cfg: DictConfig) -> str:
+    """What a run calls the controller it trains: `spvt` for the SPVT trainers (supervised,
+    ppo), else the baseline's `trainer.kind` (sac_rcbf, respo, vsrl)."""
+    kind = str(cfg.trainer.kind)
+    return "spvt" if kind in ("supervised", "ppo") else kind
+
+
 def run_training(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     """Train, save and check the controller as the module docstring says; returns results.json."""
     t_start = time.perf_counter()
@@ -114,7 +121,7 @@ def run_training(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         verify_args = [
             *verify_overrides(cfg, task),
             override_arg("verify.initial_states", str(out_dir / SPV_STATES_FILE)),
-            override_arg("verify.controllers", ["anchor", f"spvt:{path}"]),
+            override_arg("verify.controllers", ["anchor", f"{trained_name(cfg)}:{path}"]),
         ]
         print(
             f"[spvt-rl] train: stopped at epoch {trainer.epoch}; resume with train.resume=true, "
@@ -138,7 +145,7 @@ def run_training(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         "controllers": {},
     }
     eval_states = spv_states[: min(100, spv_states.shape[0])].to(device)
-    for name, ctrl in (("anchor", anchor), ("spvt", controller)):
+    for name, ctrl in (("anchor", anchor), (trained_name(cfg), controller)):
         entry: dict[str, Any] = {
             "imitation_mse": imitation_error(task, generator, ctrl, spv_states.to(device), 7),
             **generator_reward(task, generator, ctrl, eval_states, task.episode_length, 8),
@@ -152,7 +159,7 @@ def run_training(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         k_max = int(cfg.verify.k_max)
         t_spv = time.perf_counter()
         spv = run_spv(
-            generator, {"anchor": anchor, "spvt": controller}, task, spv_states, k_max, method,
+            generator, {"anchor": anchor, trained_name(cfg): controller}, task, spv_states, k_max, method,
             out_dir, delta=float(cfg.verify.delta), image_eps=image_eps,
             dtype=resolve_dtype(str(cfg.verify.dtype)), device=device,
             chunk_size=int(cfg.verify.chunk_size), bound_options=bounds_cfg,

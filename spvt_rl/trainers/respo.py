@@ -1,0 +1,293 @@
+"""The RESPO baseline (Ganai et al. 2023): PPO with a learned reachability estimate that
+switches the policy between reward and safety (`spvt_rl.objectives.respo.RESPOLoss`).
+
+Each update collects `train.frames_per_batch` env steps (camera observations, a TorchRL
+`Collector`; the actor wraps the controller as in `trainers/ppo_common.py`), marks the steps
+that end in a violation as cost 1 (the env terminates them), computes GAE for reward and cost,
+the reachability targets, and runs `train.ppo_epochs` passes of minibatch RESPO steps (the
+first `critic_warmup_updates` fit only the critics and p, so fresh critics do not drag the
+anchor's actor around; the actor then learns at `actor_lr`). After
+each update the Lagrange multiplier takes a dual-ascent step on the batch's violation rate
+above `cost_limit`. The actor starts from the anchor, like SPVT.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.modules import MLP, ValueOperator
+from torchrl.objectives.value import GAE
+from tqdm.auto import tqdm
+
+from spvt_rl.loggers import log_scalars
+from spvt_rl.objectives.respo import RESPOLoss, reach_targets
+from spvt_rl.tasks.base import Task
+from spvt_rl.tasks.env import make_task_env
+from spvt_rl.trainers.ppo_common import PPOModules, make_collector, make_ppo_modules, ppo_update
+from spvt_rl.trainers.resumable import Resumable
+from spvt_rl.trainers.supervised import rng_states, set_rng_states
+
+COST_KEY = "cost"
+
+
+@dataclass(frozen=True)
+class RESPOSettings:
+    """Hyperparameters (`conf/trainer/respo.yaml` names their sources)."""
+
+    total_steps: int
+    frames_per_batch: int
+    ppo_epochs: int
+    minibatch_size: int
+    lr: float
+    actor_lr: float
+    critic_warmup_updates: int
+    clip_epsilon: float
+    gae_lambda: float
+    gamma: float
+    reach_gamma: float
+    entropy_coeff: float
+    critic_coeff: float
+    init_scale: float
+    max_grad_norm: float
+    critic_hidden: tuple[int, ...]
+    num_envs: int
+    obs: str
+    lagrange_init: float
+    lagrange_lr: float
+    lagrange_max: float
+    cost_limit: float
+    progress: bool = True
+
+    @classmethod
+    def from_config(cls, cfg: DictConfig) -> RESPOSettings:
+        t, tr = cfg.trainer, cfg.train
+        s = cls(
+            total_steps=int(tr.total_steps), frames_per_batch=int(tr.frames_per_batch),
+            ppo_epochs=int(tr.ppo_epochs), minibatch_size=int(tr.minibatch_size),
+            lr=float(t.lr), actor_lr=float(t.actor_lr),
+            critic_warmup_updates=int(t.critic_warmup_updates), clip_epsilon=float(t.clip_epsilon), gae_lambda=float(t.gae_lambda),
+            gamma=float(t.gamma), reach_gamma=float(t.reach_gamma),
+            entropy_coeff=float(t.entropy_coeff), critic_coeff=float(t.critic_coeff),
+            init_scale=float(t.init_scale), max_grad_norm=float(t.max_grad_norm),
+            critic_hidden=tuple(int(h) for h in t.critic_hidden), num_envs=int(t.num_envs),
+            obs=str(t.obs), lagrange_init=float(t.lagrange.init), lagrange_lr=float(t.lagrange.lr),
+            lagrange_max=float(t.lagrange.max), cost_limit=float(t.cost_limit),
+            progress=bool(tr.progress),
+        )  # fmt: skip
+        if s.frames_per_batch < 1 or s.total_steps < s.frames_per_batch:
+            raise ValueError(
+                "RESPO needs train.frames_per_batch >= 1 and train.total_steps >= "
+                f"frames_per_batch (got {s.frames_per_batch}, {s.total_steps})"
+            )
+        if s.obs not in ("camera", "generator"):
+            raise ValueError(f"trainer.obs must be camera or generator, got {s.obs!r}")
+        if not 0.0 < s.reach_gamma <= 1.0:
+            raise ValueError(f"trainer.reach_gamma must be in (0, 1], got {s.reach_gamma}")
+        return s
+
+    @property
+    def updates(self) -> int:
+        return self.total_steps // self.frames_per_batch
+
+
+def _state_mlp(in_dim: int, hidden: tuple[int, ...]) -> MLP:
+    return MLP(in_features=in_dim, out_features=1, num_cells=list(hidden), activation_class=nn.Tanh)
+
+
+class RESPOTrainer(Resumable):
+    """RESPO from the anchor; `fit()` returns the trained controller (eval mode)."""
+
+    CHECKPOINT_KIND = "respo"
+    CHECKPOINT_WHAT = "a RESPO checkpoint"
+
+    def __init__(
+        self,
+        task: Task,
+        generator: nn.Module,
+        anchor: nn.Module,
+        settings: RESPOSettings,
+        *,
+        seed: int = 0,
+        checkpoint: Path | None = None,
+        logger: Any | None = None,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.task = task
+        self.generator = generator
+        self.settings = s = settings
+        self.seed = int(seed)
+        self.checkpoint = checkpoint
+        self.logger = logger
+        self.device = torch.device(device)
+        self.controller = copy.deepcopy(anchor).eval()
+        for p in self.controller.parameters():
+            p.requires_grad_(True)
+        ppo = make_ppo_modules(
+            self.controller, task.action_dim, task.state_dim, critic_hidden=s.critic_hidden,
+            gamma=s.gamma, lmbda=s.gae_lambda, clip_epsilon=s.clip_epsilon,
+            entropy_coeff=s.entropy_coeff, critic_coeff=s.critic_coeff, init_scale=s.init_scale,
+        )  # fmt: skip
+        self.reward_gae = ppo.advantage
+        self.reward_gae.set_keys(advantage="reward_advantage")
+        self.cost_critic = ValueOperator(
+            _state_mlp(task.state_dim, s.critic_hidden), in_keys=["state"],
+            out_keys=["cost_value"],
+        )  # fmt: skip
+        self.cost_gae = GAE(
+            gamma=s.gamma, lmbda=s.gae_lambda, value_network=self.cost_critic, average_gae=False
+        )
+        self.cost_gae.set_keys(
+            reward=COST_KEY, value="cost_value", advantage="cost_advantage",
+            value_target="cost_value_target",
+        )  # fmt: skip
+        self.reach = ValueOperator(
+            _state_mlp(task.state_dim, s.critic_hidden), in_keys=["state"],
+            out_keys=["reach_logit"],
+        )  # fmt: skip
+        self.loss = RESPOLoss(ppo.loss, self.cost_critic, self.reach, lagrange=s.lagrange_init)
+        self.loss.to(self.device)
+        self.modules = PPOModules(
+            self.controller, ppo.actor, ppo.critic, self.loss, self.targets
+        )  # ppo_update runs `targets` then this loss
+        actor_params = {id(p) for p in ppo.actor.parameters()}
+        self.optimizer = torch.optim.Adam(
+            [
+                {
+                    "params": [p for p in self.loss.parameters() if id(p) in actor_params],
+                    "lr": s.actor_lr,
+                },
+                {"params": [p for p in self.loss.parameters() if id(p) not in actor_params]},
+            ],
+            lr=s.lr,
+        )  # the actor (the anchor's weights) moves slower than the fresh critics
+        self.rng = torch.Generator().manual_seed(self.seed)
+        self.update = 0
+        self.frames = 0
+        self.history: list[dict[str, float]] = []
+
+    @classmethod
+    def from_config(
+        cls, cfg: DictConfig, task: Task, generator: nn.Module, anchor: nn.Module, *,
+        seed: int, checkpoint: Path | None, logger: Any,
+    ) -> RESPOTrainer:  # fmt: skip
+        return cls(
+            task, generator, anchor, RESPOSettings.from_config(cfg), seed=seed,
+            checkpoint=checkpoint, logger=logger, device=str(cfg.device),
+        )  # fmt: skip
+
+    # ---- bookkeeping -------------------------------------------------------------------------
+    @property
+    def epoch(self) -> int:
+        return self.update
+
+    @property
+    def finished(self) -> bool:
+        return self.update >= self.settings.updates
+
+    def describe(self) -> str:
+        s = self.settings
+        return (
+            f"RESPO: {s.updates} updates x {s.frames_per_batch} steps, {s.ppo_epochs} epochs per "
+            f"update, minibatch {s.minibatch_size}, lr {s.lr:g}, reach gamma {s.reach_gamma}, "
+            f"lambda {float(self.loss.lagrange):.3g}"
+        )
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "update": self.update,
+            "frames": self.frames,
+            "loss": self.loss.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "rng": rng_states(self.rng),
+            "history": list(self.history),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        set_rng_states(state["rng"], self.rng)
+        self.history = [dict(h) for h in state["history"]]
+        self.update = int(state["update"])
+        self.frames = int(state["frames"])
+
+    # ---- training ----------------------------------------------------------------------------
+    def targets(self, batch: TensorDictBase) -> None:
+        """Cost, reward and cost GAE, and reachability targets, written into `batch`."""
+        batch.set(("next", COST_KEY), batch.get(("next", "terminated")).to(torch.float32))
+        self.reward_gae(batch)
+        self.cost_gae(batch)
+        batch.set(
+            "reach_target", reach_targets(self.reach, batch, COST_KEY, self.settings.reach_gamma)
+        )
+
+    def fit(self, stop_after: int | None = None) -> nn.Module:
+        s = self.settings
+        remaining = (s.updates - self.update) * s.frames_per_batch
+        if remaining <= 0 or stop_after == 0:
+            return self.controller.eval()
+        env = make_task_env(
+            self.task, s.num_envs, obs=s.obs,
+            generator=self.generator if s.obs == "generator" else None,
+            seed=self.seed + self.update, device=self.device,
+        )  # fmt: skip
+        collector = make_collector(
+            env, self.modules.actor, s.frames_per_batch, remaining, device=self.device
+        )
+        bar = tqdm(
+            total=s.updates, initial=self.update, desc="RESPO updates",
+            disable=not s.progress, unit="update",
+        )  # fmt: skip
+        done = 0
+        try:
+            for batch in collector:
+                t0 = time.perf_counter()
+                self.controller.eval()  # BatchNorm keeps the anchor's statistics
+                self.loss.train_actor = self.update >= s.critic_warmup_updates
+                losses = ppo_update(
+                    batch, self.modules, self.optimizer, epochs=s.ppo_epochs,
+                    minibatch_size=s.minibatch_size, max_grad_norm=s.max_grad_norm,
+                    generator=self.rng,
+                )  # fmt: skip
+                collector.update_policy_weights_()
+                cost_rate = float(batch["next", COST_KEY].mean())
+                lam = float(self.loss.lagrange) + s.lagrange_lr * (cost_rate - s.cost_limit)
+                self.loss.lagrange.fill_(min(max(lam, 0.0), s.lagrange_max))
+                self.frames += batch.numel()
+                self.update += 1
+                record = {
+                    "update": self.update, "frames": self.frames,
+                    "reward_per_step": float(batch["next", "reward"].mean()),
+                    "violations": float(batch["next", COST_KEY].sum()),
+                    "reach_prob": float(torch.sigmoid(self.reach(batch.copy())["reach_logit"])
+                                        .mean().detach()),
+                    "lagrange": float(self.loss.lagrange),
+                    "seconds": time.perf_counter() - t0, **losses,
+                }  # fmt: skip
+                if not all(math.isfinite(float(v)) for v in record.values()):
+                    raise FloatingPointError(f"RESPO diverged at update {self.update}")
+                self.history.append(record)
+                log_scalars(self.logger, record, step=self.frames, prefix="respo/")
+                self.save()
+                bar.update(1)
+                bar.set_postfix(
+                    r=f"{record['reward_per_step']:.3f}", lam=f"{record['lagrange']:.3f}"
+                )
+                done += 1
+                if stop_after is not None and done >= stop_after:
+                    break
+        finally:
+            bar.close()
+            collector.shutdown()
+            if not env.is_closed:
+                env.close()
+        return self.controller.eval()

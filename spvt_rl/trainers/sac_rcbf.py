@@ -1,0 +1,331 @@
+"""The SAC-RCBF baseline (Emam et al. 2022): SAC whose actions pass a robust CBF safety layer.
+
+TorchRL pieces: a `Collector` over the task's env (camera observations, like every other
+trainer), a `ReplayBuffer` (`LazyTensorStorage` + `RandomSampler`), `SACLoss` with twin Q
+critics and a learned temperature, and `SoftUpdate` for the target critics.
+
+The safety layer (`spvt_rl.tasks.cbf.PathFollowingCBF`, the closed-form projection where the
+constraint is one-dimensional) sits between the actor and the env: the collector executes
+`cbf(state, a)` and stores that action; the critics score `Q(s, cbf(s, a))`, so the actor's
+loss sees the layer and its gradient flows through the projection (the layer is idempotent,
+so the stored safe actions are scored unchanged). The actor's mode is the controller's output,
+as in `trainers/ppo_common.py`.
+
+What differs from the original here, on purpose: the layer reads the true state, which a camera
+controller does not have once deployed, and `verify` / `evaluate` check the *network* (the
+certificate is about the image controller). So the loss adds `distill_weight` x the squared
+distance between the network's output and its CBF-corrected value, which teaches the network
+the layer's corrections (0 switches it off: plain SAC-RCBF, whose network alone is unchecked).
+The actor starts from the anchor, like SPVT, and trains for `train.total_steps` env steps.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import Bounded, LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import RandomSampler
+from torchrl.modules import MLP, ValueOperator
+from torchrl.objectives import SACLoss, SoftUpdate
+from tqdm.auto import tqdm
+
+from spvt_rl.loggers import log_scalars
+from spvt_rl.tasks.base import Task
+from spvt_rl.tasks.cbf import PathFollowingCBF
+from spvt_rl.tasks.env import make_task_env
+from spvt_rl.trainers.ppo_common import loss_total, make_actor, make_collector
+from spvt_rl.trainers.resumable import Resumable
+from spvt_rl.trainers.supervised import rng_states, set_rng_states
+
+
+@dataclass(frozen=True)
+class SACRCBFSettings:
+    """Hyperparameters (`conf/trainer/sac_rcbf.yaml` names their sources)."""
+
+    total_steps: int
+    frames_per_batch: int
+    updates_per_batch: int
+    batch_size: int
+    buffer_size: int
+    lr: float
+    actor_lr: float
+    critic_warmup_batches: int
+    gamma: float
+    tau: float
+    alpha_init: float
+    init_scale: float
+    critic_hidden: tuple[int, ...]
+    num_envs: int
+    obs: str
+    max_grad_norm: float
+    cbf_gamma: float
+    cbf_lookahead_s: float
+    cbf_margin: float
+    distill_weight: float
+    progress: bool = True
+
+    @classmethod
+    def from_config(cls, cfg: DictConfig) -> SACRCBFSettings:
+        t, tr = cfg.trainer, cfg.train
+        s = cls(
+            total_steps=int(tr.total_steps), frames_per_batch=int(tr.frames_per_batch),
+            updates_per_batch=int(t.updates_per_batch), batch_size=int(t.batch_size),
+            buffer_size=int(t.buffer_size), lr=float(t.lr), actor_lr=float(t.actor_lr),
+            critic_warmup_batches=int(t.critic_warmup_batches), gamma=float(t.gamma),
+            tau=float(t.tau), alpha_init=float(t.alpha_init), init_scale=float(t.init_scale),
+            critic_hidden=tuple(int(h) for h in t.critic_hidden), num_envs=int(t.num_envs),
+            obs=str(t.obs), max_grad_norm=float(t.max_grad_norm),
+            cbf_gamma=float(t.cbf.gamma), cbf_lookahead_s=float(t.cbf.lookahead_s),
+            cbf_margin=float(t.cbf.margin), distill_weight=float(t.distill_weight),
+            progress=bool(tr.progress),
+        )  # fmt: skip
+        if s.frames_per_batch < 1 or s.total_steps < s.frames_per_batch:
+            raise ValueError(
+                "SAC-RCBF needs train.frames_per_batch >= 1 and train.total_steps >= "
+                f"frames_per_batch (got {s.frames_per_batch}, {s.total_steps})"
+            )
+        if s.obs not in ("camera", "generator"):
+            raise ValueError(f"trainer.obs must be camera or generator, got {s.obs!r}")
+        if s.updates_per_batch < 1 or s.batch_size < 1 or s.distill_weight < 0:
+            raise ValueError(
+                "trainer.updates_per_batch and batch_size must be >= 1, distill_weight >= 0"
+            )
+        return s
+
+    @property
+    def batches(self) -> int:
+        return self.total_steps // self.frames_per_batch
+
+
+class CBFQValue(nn.Module):
+    """Q(s, cbf(s, a)): the critic scores the action the safety layer lets through."""
+
+    def __init__(self, q: nn.Module, cbf: PathFollowingCBF) -> None:
+        super().__init__()
+        self.q = q
+        self.cbf = cbf
+
+    def forward(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.q(state, self.cbf(state, action))
+
+
+class SACRCBFTrainer(Resumable):
+    """SAC + CBF layer from the anchor; `fit()` returns the trained controller (eval mode)."""
+
+    CHECKPOINT_KIND = "sac-rcbf"
+    CHECKPOINT_WHAT = "a SAC-RCBF checkpoint"
+
+    def __init__(
+        self,
+        task: Task,
+        generator: nn.Module,
+        anchor: nn.Module,
+        settings: SACRCBFSettings,
+        *,
+        seed: int = 0,
+        checkpoint: Path | None = None,
+        logger: Any | None = None,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.task = task
+        self.generator = generator
+        self.settings = s = settings
+        self.seed = int(seed)
+        self.checkpoint = checkpoint
+        self.logger = logger
+        self.device = torch.device(device)
+        self.rng = torch.Generator().manual_seed(self.seed)
+        self.cbf = PathFollowingCBF(
+            task, gamma=s.cbf_gamma, lookahead_s=s.cbf_lookahead_s, margin=s.cbf_margin
+        )
+        self.controller = copy.deepcopy(anchor).eval()
+        for p in self.controller.parameters():
+            p.requires_grad_(True)
+        spec = Bounded(-1.0, 1.0, shape=(task.action_dim,), dtype=torch.float32)
+        self.actor = make_actor(
+            self.controller, task.action_dim, init_scale=s.init_scale, action_spec=spec
+        )
+        q_net = MLP(
+            in_features=task.state_dim + task.action_dim, out_features=1,
+            num_cells=list(s.critic_hidden), activation_class=nn.ReLU,
+        )  # fmt: skip
+        qvalue = ValueOperator(
+            CBFQValue(q_net, self.cbf), in_keys=["state", "action"],
+            out_keys=["state_action_value"],
+        )  # fmt: skip
+        self.loss = SACLoss(
+            self.actor, qvalue, num_qvalue_nets=2, alpha_init=s.alpha_init, action_spec=spec,
+            loss_function="smooth_l1",
+        )  # fmt: skip
+        self.loss.make_value_estimator(gamma=s.gamma)
+        self.loss.to(self.device)
+        self.target_update = SoftUpdate(self.loss, tau=s.tau)
+        actor_params = {id(p) for p in self.actor.parameters()}
+        self.optimizer = torch.optim.Adam(
+            [
+                {
+                    "params": [p for p in self.loss.parameters() if id(p) in actor_params],
+                    "lr": s.actor_lr,
+                },
+                {"params": [p for p in self.loss.parameters() if id(p) not in actor_params]},
+            ],
+            lr=s.lr,
+        )  # the actor (the anchor's weights) moves slower than the fresh critics
+        self.policy = TensorDictSequential(
+            self.actor,
+            TensorDictModule(self.cbf, in_keys=["state", "action"], out_keys=["action"]),
+        )
+        self.buffer = ReplayBuffer(
+            storage=LazyTensorStorage(s.buffer_size), sampler=RandomSampler(),
+            batch_size=s.batch_size, generator=self.rng,
+        )  # fmt: skip
+        self.collected = 0
+        self.frames = 0
+        self.history: list[dict[str, float]] = []
+
+    @classmethod
+    def from_config(
+        cls, cfg: DictConfig, task: Task, generator: nn.Module, anchor: nn.Module, *,
+        seed: int, checkpoint: Path | None, logger: Any,
+    ) -> SACRCBFTrainer:  # fmt: skip
+        return cls(
+            task, generator, anchor, SACRCBFSettings.from_config(cfg), seed=seed,
+            checkpoint=checkpoint, logger=logger, device=str(cfg.device),
+        )  # fmt: skip
+
+    # ---- bookkeeping -------------------------------------------------------------------------
+    @property
+    def epoch(self) -> int:
+        """Collected batches done (named like the other trainers' epochs)."""
+        return self.collected
+
+    @property
+    def finished(self) -> bool:
+        return self.collected >= self.settings.batches
+
+    def describe(self) -> str:
+        s = self.settings
+        return (
+            f"SAC-RCBF: {s.batches} batches x {s.frames_per_batch} steps, {s.updates_per_batch} "
+            f"updates of {s.batch_size} per batch, lr {s.lr:g}, CBF gamma {s.cbf_gamma} "
+            f"lookahead {s.cbf_lookahead_s} s margin {s.cbf_margin}, distill {s.distill_weight}"
+        )
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "collected": self.collected,
+            "frames": self.frames,
+            "loss": self.loss.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "rng": rng_states(self.rng),
+            "history": list(self.history),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.buffer.load_state_dict(state["buffer"])
+        set_rng_states(state["rng"], self.rng)
+        self.history = [dict(h) for h in state["history"]]
+        self.collected = int(state["collected"])
+        self.frames = int(state["frames"])
+
+    # ---- training ----------------------------------------------------------------------------
+    def distill_term(self, batch) -> torch.Tensor:
+        """Squared distance of the network's output to its CBF-corrected value."""
+        out = self.controller(batch["image"])
+        with torch.no_grad():
+            safe = self.cbf(batch["state"], out)
+        return self.settings.distill_weight * (out - safe).pow(2).sum(-1).mean()
+
+    def update(self) -> dict[str, float]:
+        """`updates_per_batch` SAC steps; in the first `critic_warmup_batches` batches the
+        actor does not step (fresh critics would drag the anchor anywhere)."""
+        s = self.settings
+        train_actor = self.collected >= s.critic_warmup_batches
+        sums: dict[str, float] = {}
+        params = [p for group in self.optimizer.param_groups for p in group["params"]]
+        for _ in range(s.updates_per_batch):
+            mb = self.buffer.sample().to(self.device)
+            losses = self.loss(mb)
+            if not train_actor:
+                losses = losses.exclude("loss_actor")
+            total = loss_total(losses)
+            terms = {k: float(v.detach()) for k, v in losses.items() if k.startswith("loss_")}
+            if s.distill_weight > 0 and train_actor:
+                distill = self.distill_term(mb)
+                total = total + distill
+                terms["loss_distill"] = float(distill.detach())
+            self.optimizer.zero_grad(set_to_none=True)
+            total.backward()
+            if s.max_grad_norm > 0:
+                torch.nn.utils.clip_grad_norm_(params, s.max_grad_norm)
+            self.optimizer.step()
+            self.target_update.step()
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v
+        return {k: v / s.updates_per_batch for k, v in sums.items()}
+
+    def fit(self, stop_after: int | None = None) -> nn.Module:
+        s = self.settings
+        remaining = (s.batches - self.collected) * s.frames_per_batch
+        if remaining <= 0 or stop_after == 0:
+            return self.controller.eval()
+        env = make_task_env(
+            self.task, s.num_envs, obs=s.obs,
+            generator=self.generator if s.obs == "generator" else None,
+            seed=self.seed + self.collected, device=self.device,
+        )  # fmt: skip
+        collector = make_collector(
+            env, self.policy, s.frames_per_batch, remaining, device=self.device
+        )
+        bar = tqdm(
+            total=s.batches, initial=self.collected, desc="SAC-RCBF batches",
+            disable=not s.progress, unit="batch",
+        )  # fmt: skip
+        done = 0
+        try:
+            for batch in collector:
+                t0 = time.perf_counter()
+                self.controller.eval()  # BatchNorm keeps the anchor's statistics
+                self.buffer.extend(batch.reshape(-1).cpu())
+                losses = self.update()
+                collector.update_policy_weights_()
+                self.frames += batch.numel()
+                self.collected += 1
+                record = {
+                    "update": self.collected, "frames": self.frames,
+                    "reward_per_step": float(batch["next", "reward"].mean()),
+                    "violations": float(batch["next", "terminated"].float().sum()),
+                    "alpha": float(self.loss.log_alpha.exp().detach()),
+                    "seconds": time.perf_counter() - t0, **losses,
+                }  # fmt: skip
+                if not all(math.isfinite(float(v)) for v in record.values()):
+                    raise FloatingPointError(f"SAC-RCBF diverged at batch {self.collected}")
+                self.history.append(record)
+                log_scalars(self.logger, record, step=self.frames, prefix="sac_rcbf/")
+                self.save()
+                bar.update(1)
+                bar.set_postfix(
+                    r=f"{record['reward_per_step']:.3f}", alpha=f"{record['alpha']:.3f}"
+                )
+                done += 1
+                if stop_after is not None and done >= stop_after:
+                    break
+        finally:
+            bar.close()
+            collector.shutdown()
+            if not env.is_closed:
+                env.close()
+        return self.controller.eval()
