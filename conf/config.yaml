@@ -223,3 +223,14 @@ evaluate:
 # ---- the whole pipeline (python -m spvt_rl.pipeline) ------------------------------------------
 pipeline:
   invert: true             # run the Assumption-1 stage (held-out latent inversion)
+# ---- the paper's comparison (python -m spvt_rl.compare) ------------------------------------
+compare:
+  methods:                 # name: overrides on this run's config; each trains from the same
+                           # anchor, then all are verified and evaluated together with it
+    spvt: []
+    sac_rcbf: [trainer=sac_rcbf]       # baselines: conf/trainer/<name>.yaml says what differs
+    respo: [trainer=respo]             # from the original method
+    vsrl: [trainer=vsrl]               # (the drone: VSRL reports that it cannot run)
+    spvt_no_atd: [adaptive.enabled=false]   # ablations: without the adaptive set S_A ...
+    spvt_no_curriculum: [curriculum=off]    # ... and with the final K from the first epoch
+  table_ks: [5, 10, 15, 20]  # horizons of the table (verify runs to K = max(these, verify.k_max))

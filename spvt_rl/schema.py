@@ -232,6 +232,12 @@ class PipelineSchema:
 
 
 @dataclass
+class CompareSchema:
+    methods: Any = MISSING  # {name: [override, ...]}: the methods compared with the anchor
+    table_ks: list[int] = MISSING
+
+
+@dataclass
 class ControllerSchema:
     kind: str = MISSING
     hidden: list[int] = MISSING
@@ -268,6 +274,7 @@ class SPVTConfig:
     pretrain: PretrainSchema = field(default_factory=PretrainSchema)
     evaluate: EvaluateSchema = field(default_factory=EvaluateSchema)
     pipeline: PipelineSchema = field(default_factory=PipelineSchema)
+    compare: CompareSchema = field(default_factory=CompareSchema)
     controller: ControllerSchema = field(default_factory=ControllerSchema)
     curriculum: CurriculumSchema = field(default_factory=CurriculumSchema)
     # groups whose options carry different keys (checked where they are built)

@@ -20,7 +20,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "spvt_rl"
 ENTRY_POINTS = frozenset(
     f"spvt_rl.{name}"
     for name in (
-        "train", "pretrain", "fit_generator", "invert", "evaluate", "pipeline", "collect",
+        "train", "pretrain", "fit_generator", "invert", "evaluate", "pipeline", "collect", "compare",
         "verify.command", "verify.__main__",
     )
 )  # fmt: skip

@@ -32,6 +32,7 @@ ENTRY_POINTS = {
     "verify": "spvt_rl.verify.__main__",
     "evaluate": "spvt_rl.evaluate",
     "pipeline": "spvt_rl.pipeline",
+    "compare": "spvt_rl.compare",
 }
 STAMP = r"\d{4}-\d{2}-\d{2}_\d{2}-\d{2}-\d{2}"
 

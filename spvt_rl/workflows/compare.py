@@ -1,0 +1,109 @@
+"""The body of `python -m spvt_rl.compare task=X`: the paper's comparison on one task.
+
+1. Every method of `compare.methods` (SPVT, the baselines, the ablations: each a list of
+   overrides on this run's config) trains from the same anchor in `train/<method>/`, reusing
+   its finished checkpoint from the stage cache (`train.resume=true`). A method whose trainer
+   refuses the task (`TrainingInfeasible`, e.g. VSRL on image inputs it cannot verify) keeps
+   its row with the reason.
+2. One `verify` run of the anchor and every trained controller on the same held-out initial
+   states (`verify/`; to K = the larger of `verify.k_max` and the table's horizons), one
+   `evaluate` run on the same episodes (`evaluate/`).
+3. `compare.csv` and `compare.md` (`spvt_rl.reports.compare`); inside a multirun over seeds the
+   sweep folder also gets the table over all finished jobs.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from spvt_rl.artifacts.models import ANCHOR
+from spvt_rl.config import compose_with, to_container
+from spvt_rl.reports.compare import aggregate_seeds, comparison_rows, write_comparison
+from spvt_rl.tasks import make_task
+from spvt_rl.tasks.rollout import has_camera
+from spvt_rl.trainers.checks import TrainingInfeasible
+from spvt_rl.verify.states import split_initial_states
+from spvt_rl.workflows.evaluate import run_evaluation
+from spvt_rl.workflows.train import CONTROLLER_FILE, run_training
+from spvt_rl.workflows.verify import run_verify
+
+SPV_STATES_FILE = "spv_states.pt"
+
+
+def method_config(cfg: DictConfig, overrides: Sequence[str], method: Sequence[str]) -> DictConfig:
+    """This run's config (its command-line `overrides`) with one method's overrides on top,
+    training without its own SPV and resuming a finished checkpoint of the same config."""
+    return compose_with(
+        {}, {"train.spv": False, "train.resume": True}, [*overrides, *(str(m) for m in method)]
+    )
+
+
+def _with(cfg: DictConfig, values: dict[str, Any]) -> DictConfig:
+    out = cfg.copy()
+    for key, value in values.items():
+        OmegaConf.update(out, key, value, merge=False)
+    return out
+
+
+def run_compare(
+    cfg: DictConfig, out_dir: Path, overrides: Sequence[str], sweep_dir: Path | None = None
+) -> dict[str, Any]:
+    """Train, verify and evaluate every method as the module docstring says."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    task = make_task(cfg.task)
+    methods = to_container(cfg.compare.methods) or {}
+    if not isinstance(methods, dict) or not methods:
+        raise ValueError("compare.methods must map method names to lists of overrides")
+    if ANCHOR in methods:
+        raise ValueError("compare.methods must not name 'anchor': the anchor is always compared")
+    seconds: dict[str, float] = {}
+    _, spv_states, _ = split_initial_states(cfg, task)
+    states_file = out_dir / SPV_STATES_FILE
+    torch.save(task.to_user_units(spv_states.cpu()), states_file)
+
+    specs, failures = [ANCHOR], {}
+    for name, method in methods.items():
+        t0 = time.perf_counter()
+        print(f"[spvt-rl] compare: training {name} ({' '.join(method) or 'defaults'})")
+        try:
+            run_training(method_config(cfg, overrides, method), out_dir / "train" / name)
+            specs.append(f"{name}:{out_dir / 'train' / name / CONTROLLER_FILE}")
+        except TrainingInfeasible as err:
+            failures[name] = str(err)
+            print(f"[spvt-rl] compare: {name} failed: {err}")
+        seconds[f"train {name}"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    k_max = max(int(cfg.verify.k_max), *(int(k) for k in cfg.compare.table_ks))
+    verify_values = {
+        "verify.initial_states": str(states_file), "verify.controllers": specs,
+        "verify.k_max": k_max,
+    }  # fmt: skip
+    run_verify(_with(cfg, verify_values), out_dir / "verify")
+    seconds["verify"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    obs = "camera" if has_camera(task) else "generator"
+    run_evaluation(_with(cfg, {"controllers": specs, "evaluate.obs": obs}), out_dir / "evaluate")
+    seconds["evaluate"] = time.perf_counter() - t0
+
+    table_ks = [int(k) for k in cfg.compare.table_ks]
+    rows = comparison_rows(
+        [ANCHOR, *methods], out_dir / "verify" / "spv_curve.csv",
+        out_dir / "evaluate" / "eval_summary.json", table_ks, failures,
+    )  # fmt: skip
+    meta = {
+        "task": task.name, "preset": cfg.get("preset_name", "?"), "seed": int(cfg.seed),
+        "n": spv_states.shape[0], "delta": float(cfg.verify.delta),
+        "episodes": int(cfg.evaluate.episodes), "obs": obs, "seconds": seconds,
+    }  # fmt: skip
+    report = write_comparison(out_dir, rows, table_ks, meta)
+    aggregate = aggregate_seeds(sweep_dir, table_ks, task.name) if sweep_dir else None
+    print(f"[spvt-rl] compare: {sum(seconds.values()):.1f} s; report {report}")
+    return {"rows": rows, "report": str(report), "aggregate": aggregate, "seconds": seconds}

@@ -1,0 +1,57 @@
+"""`python -m spvt_rl.compare` end to end at smoke sizes: every method trains from the same
+anchor, one verify and one evaluate run compare them, and a multirun over seeds gives the
+table with mean +- std. A method whose trainer refuses the task keeps a row with the reason."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+
+from tests.conftest import REPO_ROOT
+
+METHODS = ["spvt", "sac_rcbf", "respo", "vsrl", "spvt_no_atd", "spvt_no_curriculum"]
+
+
+def test_compare_multirun_writes_every_method_and_the_seed_table(tmp_path):
+    env = {
+        **os.environ,
+        "SPVT_HOME": str(tmp_path / "home"),
+        "PYTHONPATH": str(REPO_ROOT),
+        "OMP_NUM_THREADS": "1",
+        "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+    }
+    args = [
+        "-m", "task=lane", "preset=smoke", "seed=0,1", "train.threads=1",
+        # a VSRL whose input budget is below lane's 128 pixels: the infeasible-method row
+        "+compare.methods.vsrl_small=[\"trainer=vsrl\",\"trainer.max_input_dim=8\"]",
+    ]  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "spvt_rl.compare", *args],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    (sweep,) = (tmp_path / "multirun" / "compare").iterdir()
+    jobs = sorted(p for p in sweep.iterdir() if p.is_dir())
+    assert len(jobs) == 2
+    for job in jobs:
+        with (job / "compare.csv").open() as fh:
+            rows = {r["method"]: r for r in csv.DictReader(fh)}
+        assert list(rows) == ["anchor", *METHODS, "vsrl_small"]
+        for name in ["anchor", *METHODS]:
+            row = rows[name]
+            assert not row["failed"], (name, row["failed"])
+            assert 0.0 <= float(row["hoeffding_K5"]) <= 1.0
+            assert float(row["return_mean"]) > 0 and row["episodes"] == "4"
+        assert "max_input_dim = 8" in rows["vsrl_small"]["failed"]
+        assert rows["vsrl_small"]["return_mean"] == ""
+        report = (job / "compare.md").read_text()
+        assert "![SPV lower bounds](verify/spv_curve.png)" in report
+        assert (job / "verify" / "spv_curve.png").is_file()
+        assert (job / "evaluate" / "eval_returns.png").is_file()
+        for name in METHODS:
+            assert f"| {name} |" in report
+        assert "| vsrl_small | failed:" in report
+    seeds = (sweep / "compare.md").read_text()
+    assert "over 2 runs" in seeds and " +- " in seeds
