@@ -150,6 +150,22 @@ def make_collector(
     )
 
 
+def actor_critic_adam(
+    loss: nn.Module, actor: nn.Module, *, actor_lr: float, lr: float
+) -> torch.optim.Adam:
+    """Adam over a loss module's parameters with the actor's at `actor_lr` and the rest (fresh
+    critics, temperature, ...) at `lr`: an actor that starts from the anchor moves slower."""
+    actor_ids = {id(p) for p in actor.parameters()}
+    params = list(loss.parameters())
+    return torch.optim.Adam(
+        [
+            {"params": [p for p in params if id(p) in actor_ids], "lr": float(actor_lr)},
+            {"params": [p for p in params if id(p) not in actor_ids]},
+        ],
+        lr=float(lr),
+    )
+
+
 def loss_total(losses: TensorDictBase) -> Tensor:
     """Sum of every `loss_*` entry of a loss module's output (the TorchRL convention)."""
     return sum(v for k, v in losses.items() if isinstance(k, str) and k.startswith("loss_"))

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import copy
 import math
-import time
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -27,17 +26,14 @@ import torch
 from omegaconf import DictConfig
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
-from tqdm.auto import tqdm
 
 from spvt_rl.config import to_container
-from spvt_rl.loggers import log_scalars
 from spvt_rl.objectives import SafetyLoss
 from spvt_rl.runtime import derived_seed
 from spvt_rl.tasks.base import Task
-from spvt_rl.tasks.env import make_task_env
+from spvt_rl.trainers.collector_loop import CollectorLoop
 from spvt_rl.trainers.curriculum import Curriculum
-from spvt_rl.trainers.ppo_common import make_collector, make_ppo_modules, ppo_update
-from spvt_rl.trainers.resumable import Resumable
+from spvt_rl.trainers.ppo_common import make_ppo_modules, ppo_update
 from spvt_rl.trainers.supervised import (
     AdaptiveSettings,
     StateDraw,
@@ -97,11 +93,13 @@ class PPOSafetySettings:
         return self.total_steps // self.frames_per_batch
 
 
-class PPOSafetySPVT(Resumable):
+class PPOSafetySPVT(CollectorLoop):
     """PPO + safety loop; `fit()` returns the trained controller (eval mode)."""
 
     CHECKPOINT_KIND = "ppo-safety-spvt"
     CHECKPOINT_WHAT = "a PPO + safety SPVT checkpoint"
+    LOOP_NAME = "PPO + safety updates"
+    LOG_PREFIX = "spvt/"
 
     def __init__(
         self,
@@ -147,10 +145,10 @@ class PPOSafetySPVT(Resumable):
         # the p rule's target is set from the first batch's reward (see module docstring)
         self.data = adaptive.build(draw_states, self.data_rng, threshold=math.inf)
         self.reward_threshold: float | None = None
-        self.update = 0
-        self.frames = 0
-        self.history: list[dict[str, float]] = []
         self._safety_sums: dict[str, float] = {}
+        self.total_batches, self.frames_per_batch = s.updates, s.frames_per_batch
+        self.num_envs, self.obs, self.progress = s.num_envs, s.obs, s.progress
+        self.init_loop()
 
     @classmethod
     def from_config(
@@ -179,15 +177,6 @@ class PPOSafetySPVT(Resumable):
         )  # fmt: skip
 
     # ---- bookkeeping -------------------------------------------------------------------------
-    @property
-    def epoch(self) -> int:
-        """Updates done (the curriculum position), named like the supervised trainer's epochs."""
-        return self.update
-
-    @property
-    def finished(self) -> bool:
-        return self.update >= self.settings.updates
-
     def describe(self) -> str:
         s = self.settings
         return (
@@ -199,7 +188,7 @@ class PPOSafetySPVT(Resumable):
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "update": self.update,
+            "update": self.batches_done,
             "frames": self.frames,
             "loss": self.modules.loss.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -218,7 +207,7 @@ class PPOSafetySPVT(Resumable):
         self.reward_threshold = state["reward_threshold"]
         if self.reward_threshold is not None and self.data.p_rule is not None:
             self.data.p_rule.target = float(self.reward_threshold)
-        self.update = int(state["update"])
+        self.batches_done = int(state["update"])
         self.frames = int(state["frames"])
 
     # ---- training ----------------------------------------------------------------------------
@@ -236,73 +225,38 @@ class PPOSafetySPVT(Resumable):
         )
         return out.select("loss_safety")
 
-    def make_env(self):
-        s = self.settings
-        return make_task_env(
-            self.task, s.num_envs, obs=s.obs,
-            generator=self.generator if s.obs == "generator" else None,
-            seed=self.seed + self.update, device=self.device,
-        )  # fmt: skip
+    def collector_policy(self) -> nn.Module:
+        return self.modules.actor
 
-    def fit(self, stop_after: int | None = None) -> nn.Module:
+    def learn(self, batch: TensorDictBase) -> dict[str, float]:
         s = self.settings
-        remaining = (s.updates - self.update) * s.frames_per_batch
-        if remaining <= 0 or stop_after == 0:
-            return self.controller.eval()
-        env = self.make_env()
-        collector = make_collector(
-            env, self.modules.actor, s.frames_per_batch, remaining, device=self.device
-        )
-        bar = tqdm(
-            total=s.updates, initial=self.update, desc="PPO + safety updates",
-            disable=not s.progress, unit="update",
+        k = self.curriculum.k_at(self.batches_done)
+        self.safety.horizon = k
+        reward = float(batch["next", "reward"].mean())
+        if self.reward_threshold is None:
+            # p down while reward < reward_target x the first batch's (perf loss = -reward)
+            base = s.reward_target * reward if reward > 0 else reward / s.reward_target
+            self.reward_threshold = -base
+            if self.data.p_rule is not None:
+                self.data.p_rule.target = self.reward_threshold
+        self._safety_sums = {}
+        losses = ppo_update(
+            batch, self.modules, self.optimizer, epochs=s.ppo_epochs,
+            minibatch_size=s.minibatch_size, max_grad_norm=s.max_grad_norm,
+            generator=self.ppo_rng, extra_loss=self.safety_term,
         )  # fmt: skip
-        done = 0
-        try:
-            for batch in collector:
-                t0 = time.perf_counter()
-                k = self.curriculum.k_at(self.update)
-                self.safety.horizon = k
-                reward = float(batch["next", "reward"].mean())
-                if self.reward_threshold is None:
-                    # p down while reward < reward_target x the first batch's (perf loss = -reward)
-                    base = s.reward_target * reward if reward > 0 else reward / s.reward_target
-                    self.reward_threshold = -base
-                    if self.data.p_rule is not None:
-                        self.data.p_rule.target = self.reward_threshold
-                self._safety_sums = {}
-                self.controller.eval()  # BatchNorm keeps the anchor's statistics
-                losses = ppo_update(
-                    batch, self.modules, self.optimizer, epochs=s.ppo_epochs,
-                    minibatch_size=s.minibatch_size, max_grad_norm=s.max_grad_norm,
-                    generator=self.ppo_rng, extra_loss=self.safety_term,
-                )  # fmt: skip
-                collector.update_policy_weights_()
-                p_used = self.data.p
-                self.data.end_epoch(perf_loss=-reward)
-                self.frames += batch.numel()
-                self.update += 1
-                n = max(1.0, self._safety_sums.get("n", 0.0))
-                record = {
-                    "update": self.update, "frames": self.frames, "K": k, "p": p_used,
-                    "reward_per_step": reward, "safety": self._safety_sums.get("safety", 0.0) / n,
-                    "train_verified_fraction": self._safety_sums.get("verified", 0.0) / n,
-                    "hard_states": self.data.hard_size, "seconds": time.perf_counter() - t0,
-                    **losses,
-                }  # fmt: skip
-                if not all(math.isfinite(float(v)) for v in record.values()):
-                    raise FloatingPointError(f"PPO + safety diverged at update {self.update}")
-                self.history.append(record)
-                log_scalars(self.logger, record, step=self.frames, prefix="spvt/")
-                self.save()
-                bar.update(1)
-                bar.set_postfix(K=k, r=f"{reward:.3f}", safety=f"{record['safety']:.4f}")
-                done += 1
-                if stop_after is not None and done >= stop_after:
-                    break
-        finally:
-            bar.close()
-            collector.shutdown()
-            if not env.is_closed:
-                env.close()
-        return self.controller.eval()
+        p_used = self.data.p
+        self.data.end_epoch(perf_loss=-reward)
+        n = max(1.0, self._safety_sums.get("n", 0.0))
+        return {
+            "K": k, "p": p_used, "reward_per_step": reward,
+            "safety": self._safety_sums.get("safety", 0.0) / n,
+            "train_verified_fraction": self._safety_sums.get("verified", 0.0) / n,
+            "hard_states": self.data.hard_size, **losses,
+        }  # fmt: skip
+
+    def postfix(self, record: dict[str, float]) -> dict[str, str]:
+        return {
+            "K": str(int(record["K"])), "r": f"{record['reward_per_step']:.3f}",
+            "safety": f"{record['safety']:.4f}",
+        }  # fmt: skip

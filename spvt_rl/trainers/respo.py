@@ -14,8 +14,6 @@ above `cost_limit`. The actor starts from the anchor, like SPVT.
 from __future__ import annotations
 
 import copy
-import math
-import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,14 +25,16 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives.value import GAE
-from tqdm.auto import tqdm
 
-from spvt_rl.loggers import log_scalars
 from spvt_rl.objectives.respo import RESPOLoss, reach_targets
 from spvt_rl.tasks.base import Task
-from spvt_rl.tasks.env import make_task_env
-from spvt_rl.trainers.ppo_common import PPOModules, make_collector, make_ppo_modules, ppo_update
-from spvt_rl.trainers.resumable import Resumable
+from spvt_rl.trainers.collector_loop import CollectorLoop
+from spvt_rl.trainers.ppo_common import (
+    PPOModules,
+    actor_critic_adam,
+    make_ppo_modules,
+    ppo_update,
+)
 from spvt_rl.trainers.supervised import rng_states, set_rng_states
 
 COST_KEY = "cost"
@@ -104,11 +104,13 @@ def _state_mlp(in_dim: int, hidden: tuple[int, ...]) -> MLP:
     return MLP(in_features=in_dim, out_features=1, num_cells=list(hidden), activation_class=nn.Tanh)
 
 
-class RESPOTrainer(Resumable):
+class RESPOTrainer(CollectorLoop):
     """RESPO from the anchor; `fit()` returns the trained controller (eval mode)."""
 
     CHECKPOINT_KIND = "respo"
     CHECKPOINT_WHAT = "a RESPO checkpoint"
+    LOOP_NAME = "RESPO updates"
+    LOG_PREFIX = "respo/"
 
     def __init__(
         self,
@@ -159,21 +161,11 @@ class RESPOTrainer(Resumable):
         self.modules = PPOModules(
             self.controller, ppo.actor, ppo.critic, self.loss, self.targets
         )  # ppo_update runs `targets` then this loss
-        actor_params = {id(p) for p in ppo.actor.parameters()}
-        self.optimizer = torch.optim.Adam(
-            [
-                {
-                    "params": [p for p in self.loss.parameters() if id(p) in actor_params],
-                    "lr": s.actor_lr,
-                },
-                {"params": [p for p in self.loss.parameters() if id(p) not in actor_params]},
-            ],
-            lr=s.lr,
-        )  # the actor (the anchor's weights) moves slower than the fresh critics
+        self.optimizer = actor_critic_adam(self.loss, ppo.actor, actor_lr=s.actor_lr, lr=s.lr)
         self.rng = torch.Generator().manual_seed(self.seed)
-        self.update = 0
-        self.frames = 0
-        self.history: list[dict[str, float]] = []
+        self.total_batches, self.frames_per_batch = s.updates, s.frames_per_batch
+        self.num_envs, self.obs, self.progress = s.num_envs, s.obs, s.progress
+        self.init_loop()
 
     @classmethod
     def from_config(
@@ -186,14 +178,6 @@ class RESPOTrainer(Resumable):
         )  # fmt: skip
 
     # ---- bookkeeping -------------------------------------------------------------------------
-    @property
-    def epoch(self) -> int:
-        return self.update
-
-    @property
-    def finished(self) -> bool:
-        return self.update >= self.settings.updates
-
     def describe(self) -> str:
         s = self.settings
         return (
@@ -204,7 +188,7 @@ class RESPOTrainer(Resumable):
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "update": self.update,
+            "update": self.batches_done,
             "frames": self.frames,
             "loss": self.loss.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -217,7 +201,7 @@ class RESPOTrainer(Resumable):
         self.optimizer.load_state_dict(state["optimizer"])
         set_rng_states(state["rng"], self.rng)
         self.history = [dict(h) for h in state["history"]]
-        self.update = int(state["update"])
+        self.batches_done = int(state["update"])
         self.frames = int(state["frames"])
 
     # ---- training ----------------------------------------------------------------------------
@@ -230,64 +214,26 @@ class RESPOTrainer(Resumable):
             "reach_target", reach_targets(self.reach, batch, COST_KEY, self.settings.reach_gamma)
         )
 
-    def fit(self, stop_after: int | None = None) -> nn.Module:
+    def collector_policy(self) -> nn.Module:
+        return self.modules.actor
+
+    def learn(self, batch: TensorDictBase) -> dict[str, float]:
         s = self.settings
-        remaining = (s.updates - self.update) * s.frames_per_batch
-        if remaining <= 0 or stop_after == 0:
-            return self.controller.eval()
-        env = make_task_env(
-            self.task, s.num_envs, obs=s.obs,
-            generator=self.generator if s.obs == "generator" else None,
-            seed=self.seed + self.update, device=self.device,
+        self.loss.train_actor = self.batches_done >= s.critic_warmup_updates
+        losses = ppo_update(
+            batch, self.modules, self.optimizer, epochs=s.ppo_epochs,
+            minibatch_size=s.minibatch_size, max_grad_norm=s.max_grad_norm, generator=self.rng,
         )  # fmt: skip
-        collector = make_collector(
-            env, self.modules.actor, s.frames_per_batch, remaining, device=self.device
-        )
-        bar = tqdm(
-            total=s.updates, initial=self.update, desc="RESPO updates",
-            disable=not s.progress, unit="update",
-        )  # fmt: skip
-        done = 0
-        try:
-            for batch in collector:
-                t0 = time.perf_counter()
-                self.controller.eval()  # BatchNorm keeps the anchor's statistics
-                self.loss.train_actor = self.update >= s.critic_warmup_updates
-                losses = ppo_update(
-                    batch, self.modules, self.optimizer, epochs=s.ppo_epochs,
-                    minibatch_size=s.minibatch_size, max_grad_norm=s.max_grad_norm,
-                    generator=self.rng,
-                )  # fmt: skip
-                collector.update_policy_weights_()
-                cost_rate = float(batch["next", COST_KEY].mean())
-                lam = float(self.loss.lagrange) + s.lagrange_lr * (cost_rate - s.cost_limit)
-                self.loss.lagrange.fill_(min(max(lam, 0.0), s.lagrange_max))
-                self.frames += batch.numel()
-                self.update += 1
-                record = {
-                    "update": self.update, "frames": self.frames,
-                    "reward_per_step": float(batch["next", "reward"].mean()),
-                    "violations": float(batch["next", COST_KEY].sum()),
-                    "reach_prob": float(torch.sigmoid(self.reach(batch.copy())["reach_logit"])
-                                        .mean().detach()),
-                    "lagrange": float(self.loss.lagrange),
-                    "seconds": time.perf_counter() - t0, **losses,
-                }  # fmt: skip
-                if not all(math.isfinite(float(v)) for v in record.values()):
-                    raise FloatingPointError(f"RESPO diverged at update {self.update}")
-                self.history.append(record)
-                log_scalars(self.logger, record, step=self.frames, prefix="respo/")
-                self.save()
-                bar.update(1)
-                bar.set_postfix(
-                    r=f"{record['reward_per_step']:.3f}", lam=f"{record['lagrange']:.3f}"
-                )
-                done += 1
-                if stop_after is not None and done >= stop_after:
-                    break
-        finally:
-            bar.close()
-            collector.shutdown()
-            if not env.is_closed:
-                env.close()
-        return self.controller.eval()
+        cost_rate = float(batch["next", COST_KEY].mean())
+        lam = float(self.loss.lagrange) + s.lagrange_lr * (cost_rate - s.cost_limit)
+        self.loss.lagrange.fill_(min(max(lam, 0.0), s.lagrange_max))
+        with torch.no_grad():
+            reach = torch.sigmoid(self.reach(batch.copy())["reach_logit"]).mean()
+        return {
+            "reward_per_step": float(batch["next", "reward"].mean()),
+            "violations": float(batch["next", COST_KEY].sum()),
+            "reach_prob": float(reach), "lagrange": float(self.loss.lagrange), **losses,
+        }  # fmt: skip
+
+    def postfix(self, record: dict[str, float]) -> dict[str, str]:
+        return {"r": f"{record['reward_per_step']:.3f}", "lam": f"{record['lagrange']:.3f}"}

@@ -22,8 +22,6 @@ The actor starts from the anchor, like SPVT, and trains for `train.total_steps` 
 from __future__ import annotations
 
 import copy
-import math
-import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,14 +35,11 @@ from torchrl.data import Bounded, LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
-from tqdm.auto import tqdm
 
-from spvt_rl.loggers import log_scalars
 from spvt_rl.tasks.base import Task
 from spvt_rl.tasks.cbf import PathFollowingCBF
-from spvt_rl.tasks.env import make_task_env
-from spvt_rl.trainers.ppo_common import loss_total, make_actor, make_collector
-from spvt_rl.trainers.resumable import Resumable
+from spvt_rl.trainers.collector_loop import CollectorLoop
+from spvt_rl.trainers.ppo_common import actor_critic_adam, loss_total, make_actor
 from spvt_rl.trainers.supervised import rng_states, set_rng_states
 
 
@@ -119,11 +114,13 @@ class CBFQValue(nn.Module):
         return self.q(state, self.cbf(state, action))
 
 
-class SACRCBFTrainer(Resumable):
+class SACRCBFTrainer(CollectorLoop):
     """SAC + CBF layer from the anchor; `fit()` returns the trained controller (eval mode)."""
 
     CHECKPOINT_KIND = "sac-rcbf"
     CHECKPOINT_WHAT = "a SAC-RCBF checkpoint"
+    LOOP_NAME = "SAC-RCBF batches"
+    LOG_PREFIX = "sac_rcbf/"
 
     def __init__(
         self,
@@ -170,17 +167,7 @@ class SACRCBFTrainer(Resumable):
         self.loss.make_value_estimator(gamma=s.gamma)
         self.loss.to(self.device)
         self.target_update = SoftUpdate(self.loss, tau=s.tau)
-        actor_params = {id(p) for p in self.actor.parameters()}
-        self.optimizer = torch.optim.Adam(
-            [
-                {
-                    "params": [p for p in self.loss.parameters() if id(p) in actor_params],
-                    "lr": s.actor_lr,
-                },
-                {"params": [p for p in self.loss.parameters() if id(p) not in actor_params]},
-            ],
-            lr=s.lr,
-        )  # the actor (the anchor's weights) moves slower than the fresh critics
+        self.optimizer = actor_critic_adam(self.loss, self.actor, actor_lr=s.actor_lr, lr=s.lr)
         self.policy = TensorDictSequential(
             self.actor,
             TensorDictModule(self.cbf, in_keys=["state", "action"], out_keys=["action"]),
@@ -189,9 +176,9 @@ class SACRCBFTrainer(Resumable):
             storage=LazyTensorStorage(s.buffer_size), sampler=RandomSampler(),
             batch_size=s.batch_size, generator=self.rng,
         )  # fmt: skip
-        self.collected = 0
-        self.frames = 0
-        self.history: list[dict[str, float]] = []
+        self.total_batches, self.frames_per_batch = s.batches, s.frames_per_batch
+        self.num_envs, self.obs, self.progress = s.num_envs, s.obs, s.progress
+        self.init_loop()
 
     @classmethod
     def from_config(
@@ -204,15 +191,6 @@ class SACRCBFTrainer(Resumable):
         )  # fmt: skip
 
     # ---- bookkeeping -------------------------------------------------------------------------
-    @property
-    def epoch(self) -> int:
-        """Collected batches done (named like the other trainers' epochs)."""
-        return self.collected
-
-    @property
-    def finished(self) -> bool:
-        return self.collected >= self.settings.batches
-
     def describe(self) -> str:
         s = self.settings
         return (
@@ -223,7 +201,7 @@ class SACRCBFTrainer(Resumable):
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "collected": self.collected,
+            "collected": self.batches_done,
             "frames": self.frames,
             "loss": self.loss.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -238,7 +216,7 @@ class SACRCBFTrainer(Resumable):
         self.buffer.load_state_dict(state["buffer"])
         set_rng_states(state["rng"], self.rng)
         self.history = [dict(h) for h in state["history"]]
-        self.collected = int(state["collected"])
+        self.batches_done = int(state["collected"])
         self.frames = int(state["frames"])
 
     # ---- training ----------------------------------------------------------------------------
@@ -253,7 +231,7 @@ class SACRCBFTrainer(Resumable):
         """`updates_per_batch` SAC steps; in the first `critic_warmup_batches` batches the
         actor does not step (fresh critics would drag the anchor anywhere)."""
         s = self.settings
-        train_actor = self.collected >= s.critic_warmup_batches
+        train_actor = self.batches_done >= s.critic_warmup_batches
         sums: dict[str, float] = {}
         params = [p for group in self.optimizer.param_groups for p in group["params"]]
         for _ in range(s.updates_per_batch):
@@ -277,55 +255,17 @@ class SACRCBFTrainer(Resumable):
                 sums[k] = sums.get(k, 0.0) + v
         return {k: v / s.updates_per_batch for k, v in sums.items()}
 
-    def fit(self, stop_after: int | None = None) -> nn.Module:
-        s = self.settings
-        remaining = (s.batches - self.collected) * s.frames_per_batch
-        if remaining <= 0 or stop_after == 0:
-            return self.controller.eval()
-        env = make_task_env(
-            self.task, s.num_envs, obs=s.obs,
-            generator=self.generator if s.obs == "generator" else None,
-            seed=self.seed + self.collected, device=self.device,
-        )  # fmt: skip
-        collector = make_collector(
-            env, self.policy, s.frames_per_batch, remaining, device=self.device
-        )
-        bar = tqdm(
-            total=s.batches, initial=self.collected, desc="SAC-RCBF batches",
-            disable=not s.progress, unit="batch",
-        )  # fmt: skip
-        done = 0
-        try:
-            for batch in collector:
-                t0 = time.perf_counter()
-                self.controller.eval()  # BatchNorm keeps the anchor's statistics
-                self.buffer.extend(batch.reshape(-1).cpu())
-                losses = self.update()
-                collector.update_policy_weights_()
-                self.frames += batch.numel()
-                self.collected += 1
-                record = {
-                    "update": self.collected, "frames": self.frames,
-                    "reward_per_step": float(batch["next", "reward"].mean()),
-                    "violations": float(batch["next", "terminated"].float().sum()),
-                    "alpha": float(self.loss.log_alpha.exp().detach()),
-                    "seconds": time.perf_counter() - t0, **losses,
-                }  # fmt: skip
-                if not all(math.isfinite(float(v)) for v in record.values()):
-                    raise FloatingPointError(f"SAC-RCBF diverged at batch {self.collected}")
-                self.history.append(record)
-                log_scalars(self.logger, record, step=self.frames, prefix="sac_rcbf/")
-                self.save()
-                bar.update(1)
-                bar.set_postfix(
-                    r=f"{record['reward_per_step']:.3f}", alpha=f"{record['alpha']:.3f}"
-                )
-                done += 1
-                if stop_after is not None and done >= stop_after:
-                    break
-        finally:
-            bar.close()
-            collector.shutdown()
-            if not env.is_closed:
-                env.close()
-        return self.controller.eval()
+    def collector_policy(self) -> nn.Module:
+        return self.policy  # the actor, then the CBF layer: the env executes safe actions
+
+    def learn(self, batch) -> dict[str, float]:
+        self.buffer.extend(batch.reshape(-1).cpu())
+        return {
+            "reward_per_step": float(batch["next", "reward"].mean()),
+            "violations": float(batch["next", "terminated"].float().sum()),
+            **self.update(),
+            "alpha": float(self.loss.log_alpha.exp().detach()),
+        }
+
+    def postfix(self, record: dict[str, float]) -> dict[str, str]:
+        return {"r": f"{record['reward_per_step']:.3f}", "alpha": f"{record['alpha']:.3f}"}

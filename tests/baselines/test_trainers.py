@@ -35,8 +35,9 @@ def _cfg(home, *extra):
 
 @pytest.mark.parametrize("kind", ["sac_rcbf", "respo", "vsrl"])
 def test_baseline_trains_and_verifies_through_the_spv_path(kind, home, tmp_path):
-    # smoke sizes collect 2 batches: the actor of SAC-RCBF moves after 1 batch of critic fitting
-    extra = ["trainer.critic_warmup_batches=1"] if kind == "sac_rcbf" else []
+    # smoke sizes collect 2 batches: the baselines' actors move after 1 batch of critic fitting
+    warmup = {"sac_rcbf": "critic_warmup_batches", "respo": "critic_warmup_updates"}
+    extra = [f"trainer.{warmup[kind]}=1"] if kind in warmup else []
     cfg = _cfg(home, f"trainer={kind}", *extra)
     out = tmp_path / kind
     results = run_training(cfg, out)

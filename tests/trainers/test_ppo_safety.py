@@ -104,7 +104,7 @@ def test_ppo_safety_smoke_run_updates_checkpoints_and_resumes(tmp_path):
     trainer = _ppo_trainer(tmp_path)
     anchor_params = [p.detach().clone() for p in trainer.controller.parameters()]
     trainer.fit(stop_after=2)
-    assert trainer.update == 2 and trainer.frames == 64
+    assert trainer.batches_done == 2 and trainer.frames == 64
     assert [h["K"] for h in trainer.history] == [2, 3]
     assert all(h["safety"] > 0 for h in trainer.history)
     assert trainer.data.hard_size > 0  # safety minibatches fed S_A
@@ -112,7 +112,7 @@ def test_ppo_safety_smoke_run_updates_checkpoints_and_resumes(tmp_path):
         not torch.equal(a, p) for a, p in zip(anchor_params, trainer.controller.parameters())
     )
     resumed = _ppo_trainer(tmp_path)
-    assert resumed.resume_from(tmp_path / "ppo.pt") and resumed.update == 2
+    assert resumed.resume_from(tmp_path / "ppo.pt") and resumed.batches_done == 2
     for a, b in zip(trainer.controller.parameters(), resumed.controller.parameters()):
         assert torch.equal(a, b)
     resumed.fit()

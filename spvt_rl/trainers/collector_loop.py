@@ -1,0 +1,118 @@
+"""The loop every env-collecting trainer shares (PPO + safety, SAC-RCBF, RESPO).
+
+A TorchRL `Collector` over the task's env (`trainers/ppo_common.make_collector`) yields
+`frames_per_batch` steps at a time; `learn(batch)` (the subclass's one job) trains on them and
+returns the batch's metrics. After each batch the loop syncs the collector's policy weights,
+counts frames, checks the metrics are finite, logs them, writes the checkpoint (`Resumable`) and
+moves the progress bar. `fit(stop_after)` stops after that many batches (a resumable stop).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from tqdm.auto import tqdm
+
+from spvt_rl.loggers import log_scalars
+from spvt_rl.tasks.base import Task
+from spvt_rl.tasks.env import make_task_env
+from spvt_rl.trainers.ppo_common import make_collector
+from spvt_rl.trainers.resumable import Resumable
+
+
+class CollectorLoop(Resumable):
+    """Subclasses set `LOOP_NAME` (progress bar and errors), `LOG_PREFIX`, and the attributes
+    `task`, `generator`, `controller`, `seed`, `device`, `logger`, and provide `total_batches`,
+    `frames_per_batch`, `num_envs`, `obs`, `progress`, `collector_policy()` and `learn(batch)`."""
+
+    LOOP_NAME: str
+    LOG_PREFIX: str
+    task: Task
+    generator: nn.Module
+    controller: nn.Module
+    seed: int
+    device: torch.device
+    logger: Any
+    total_batches: int
+    frames_per_batch: int
+    num_envs: int
+    obs: str
+    progress: bool
+
+    def init_loop(self) -> None:
+        """Counters and history of a fresh run (call at the end of `__init__`)."""
+        self.batches_done = 0
+        self.frames = 0
+        self.history: list[dict[str, float]] = []
+
+    @property
+    def epoch(self) -> int:
+        """Batches done (the curriculum position), named like the supervised trainer's epochs."""
+        return self.batches_done
+
+    @property
+    def finished(self) -> bool:
+        return self.batches_done >= self.total_batches
+
+    def collector_policy(self) -> nn.Module:
+        raise NotImplementedError
+
+    def learn(self, batch: TensorDictBase) -> dict[str, float]:
+        raise NotImplementedError
+
+    def postfix(self, record: dict[str, float]) -> dict[str, str]:
+        """Progress-bar fields of a batch's record."""
+        return {"r": f"{record.get('reward_per_step', math.nan):.3f}"}
+
+    def fit(self, stop_after: int | None = None) -> nn.Module:
+        remaining = (self.total_batches - self.batches_done) * self.frames_per_batch
+        if remaining <= 0 or stop_after == 0:
+            return self.controller.eval()
+        env = make_task_env(
+            self.task, self.num_envs, obs=self.obs,
+            generator=self.generator if self.obs == "generator" else None,
+            seed=self.seed + self.batches_done, device=self.device,
+        )  # fmt: skip
+        collector = make_collector(
+            env, self.collector_policy(), self.frames_per_batch, remaining, device=self.device
+        )
+        bar = tqdm(
+            total=self.total_batches, initial=self.batches_done, desc=self.LOOP_NAME,
+            disable=not self.progress, unit="batch",
+        )  # fmt: skip
+        done = 0
+        try:
+            for batch in collector:
+                t0 = time.perf_counter()
+                self.controller.eval()  # BatchNorm keeps the anchor's statistics
+                metrics = self.learn(batch)
+                collector.update_policy_weights_()
+                self.frames += batch.numel()
+                self.batches_done += 1
+                record = {
+                    "update": self.batches_done, "frames": self.frames, **metrics,
+                    "seconds": time.perf_counter() - t0,
+                }  # fmt: skip
+                if not all(math.isfinite(float(v)) for v in record.values()):
+                    raise FloatingPointError(
+                        f"{self.LOOP_NAME} diverged at batch {self.batches_done}: {record}"
+                    )
+                self.history.append(record)
+                log_scalars(self.logger, record, step=self.frames, prefix=self.LOG_PREFIX)
+                self.save()
+                bar.update(1)
+                bar.set_postfix(self.postfix(record))
+                done += 1
+                if stop_after is not None and done >= stop_after:
+                    break
+        finally:
+            bar.close()
+            collector.shutdown()
+            if not env.is_closed:
+                env.close()
+        return self.controller.eval()
