@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import torch
+from omegaconf import DictConfig
 from tensordict import TensorDictBase
 from torch import nn
 from tqdm.auto import tqdm
@@ -49,6 +52,16 @@ class CollectorLoop(Resumable):
         self.batches_done = 0
         self.frames = 0
         self.history: list[dict[str, float]] = []
+
+    def loop_state(self) -> dict[str, Any]:
+        """The loop's part of a checkpoint (the subclass adds its modules and optimiser)."""
+        return {"batches_done": self.batches_done, "frames": self.frames,
+                "history": list(self.history)}  # fmt: skip
+
+    def load_loop_state(self, state: Mapping[str, Any]) -> None:
+        self.batches_done = int(state["batches_done"])
+        self.frames = int(state["frames"])
+        self.history = [dict(h) for h in state["history"]]
 
     @property
     def epoch(self) -> int:
@@ -116,3 +129,21 @@ class CollectorLoop(Resumable):
             if not env.is_closed:
                 env.close()
         return self.controller.eval()
+
+
+class BaselineLoop(CollectorLoop):
+    """A baseline trainer built from `cfg` alone: `SETTINGS.from_config(cfg)` gives its
+    settings, the constructor takes (task, generator, anchor, settings, seed=, checkpoint=,
+    logger=, device=)."""
+
+    SETTINGS: Any
+
+    @classmethod
+    def from_config(
+        cls, cfg: DictConfig, task: Task, generator: nn.Module, anchor: nn.Module, *,
+        seed: int, checkpoint: Path | None, logger: Any,
+    ) -> BaselineLoop:  # fmt: skip
+        return cls(
+            task, generator, anchor, cls.SETTINGS.from_config(cfg), seed=seed,
+            checkpoint=checkpoint, logger=logger, device=str(cfg.device),
+        )  # fmt: skip

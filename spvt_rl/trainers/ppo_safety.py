@@ -188,13 +188,11 @@ class PPOSafetySPVT(CollectorLoop):
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "update": self.batches_done,
-            "frames": self.frames,
+            **self.loop_state(),
             "loss": self.modules.loss.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "data": self.data.state_dict(),
             "rng": rng_states(self.ppo_rng),
-            "history": list(self.history),
             "reward_threshold": self.reward_threshold,
         }
 
@@ -203,12 +201,10 @@ class PPOSafetySPVT(CollectorLoop):
         self.optimizer.load_state_dict(state["optimizer"])
         self.data.load_state_dict(state["data"])
         set_rng_states(state["rng"], self.ppo_rng)
-        self.history = [dict(h) for h in state["history"]]
+        self.load_loop_state(state)
         self.reward_threshold = state["reward_threshold"]
         if self.reward_threshold is not None and self.data.p_rule is not None:
             self.data.p_rule.target = float(self.reward_threshold)
-        self.batches_done = int(state["update"])
-        self.frames = int(state["frames"])
 
     # ---- training ----------------------------------------------------------------------------
     def safety_term(self, minibatch: TensorDictBase) -> TensorDictBase:

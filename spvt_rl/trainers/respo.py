@@ -28,7 +28,7 @@ from torchrl.objectives.value import GAE
 
 from spvt_rl.objectives.respo import RESPOLoss, reach_targets
 from spvt_rl.tasks.base import Task
-from spvt_rl.trainers.collector_loop import CollectorLoop
+from spvt_rl.trainers.collector_loop import BaselineLoop
 from spvt_rl.trainers.ppo_common import (
     PPOModules,
     actor_critic_adam,
@@ -104,11 +104,12 @@ def _state_mlp(in_dim: int, hidden: tuple[int, ...]) -> MLP:
     return MLP(in_features=in_dim, out_features=1, num_cells=list(hidden), activation_class=nn.Tanh)
 
 
-class RESPOTrainer(CollectorLoop):
+class RESPOTrainer(BaselineLoop):
     """RESPO from the anchor; `fit()` returns the trained controller (eval mode)."""
 
     CHECKPOINT_KIND = "respo"
     CHECKPOINT_WHAT = "a RESPO checkpoint"
+    SETTINGS = RESPOSettings
     LOOP_NAME = "RESPO updates"
     LOG_PREFIX = "respo/"
 
@@ -167,16 +168,6 @@ class RESPOTrainer(CollectorLoop):
         self.num_envs, self.obs, self.progress = s.num_envs, s.obs, s.progress
         self.init_loop()
 
-    @classmethod
-    def from_config(
-        cls, cfg: DictConfig, task: Task, generator: nn.Module, anchor: nn.Module, *,
-        seed: int, checkpoint: Path | None, logger: Any,
-    ) -> RESPOTrainer:  # fmt: skip
-        return cls(
-            task, generator, anchor, RESPOSettings.from_config(cfg), seed=seed,
-            checkpoint=checkpoint, logger=logger, device=str(cfg.device),
-        )  # fmt: skip
-
     # ---- bookkeeping -------------------------------------------------------------------------
     def describe(self) -> str:
         s = self.settings
@@ -188,21 +179,17 @@ class RESPOTrainer(CollectorLoop):
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "update": self.batches_done,
-            "frames": self.frames,
+            **self.loop_state(),
             "loss": self.loss.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "rng": rng_states(self.rng),
-            "history": list(self.history),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         self.loss.load_state_dict(state["loss"])
         self.optimizer.load_state_dict(state["optimizer"])
         set_rng_states(state["rng"], self.rng)
-        self.history = [dict(h) for h in state["history"]]
-        self.batches_done = int(state["update"])
-        self.frames = int(state["frames"])
+        self.load_loop_state(state)
 
     # ---- training ----------------------------------------------------------------------------
     def targets(self, batch: TensorDictBase) -> None:

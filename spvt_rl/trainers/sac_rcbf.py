@@ -38,7 +38,7 @@ from torchrl.objectives import SACLoss, SoftUpdate
 
 from spvt_rl.tasks.base import Task
 from spvt_rl.tasks.cbf import PathFollowingCBF
-from spvt_rl.trainers.collector_loop import CollectorLoop
+from spvt_rl.trainers.collector_loop import BaselineLoop
 from spvt_rl.trainers.ppo_common import actor_critic_adam, loss_total, make_actor
 from spvt_rl.trainers.supervised import rng_states, set_rng_states
 
@@ -114,11 +114,12 @@ class CBFQValue(nn.Module):
         return self.q(state, self.cbf(state, action))
 
 
-class SACRCBFTrainer(CollectorLoop):
+class SACRCBFTrainer(BaselineLoop):
     """SAC + CBF layer from the anchor; `fit()` returns the trained controller (eval mode)."""
 
     CHECKPOINT_KIND = "sac-rcbf"
     CHECKPOINT_WHAT = "a SAC-RCBF checkpoint"
+    SETTINGS = SACRCBFSettings
     LOOP_NAME = "SAC-RCBF batches"
     LOG_PREFIX = "sac_rcbf/"
 
@@ -180,16 +181,6 @@ class SACRCBFTrainer(CollectorLoop):
         self.num_envs, self.obs, self.progress = s.num_envs, s.obs, s.progress
         self.init_loop()
 
-    @classmethod
-    def from_config(
-        cls, cfg: DictConfig, task: Task, generator: nn.Module, anchor: nn.Module, *,
-        seed: int, checkpoint: Path | None, logger: Any,
-    ) -> SACRCBFTrainer:  # fmt: skip
-        return cls(
-            task, generator, anchor, SACRCBFSettings.from_config(cfg), seed=seed,
-            checkpoint=checkpoint, logger=logger, device=str(cfg.device),
-        )  # fmt: skip
-
     # ---- bookkeeping -------------------------------------------------------------------------
     def describe(self) -> str:
         s = self.settings
@@ -201,13 +192,11 @@ class SACRCBFTrainer(CollectorLoop):
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "collected": self.batches_done,
-            "frames": self.frames,
+            **self.loop_state(),
             "loss": self.loss.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "buffer": self.buffer.state_dict(),
             "rng": rng_states(self.rng),
-            "history": list(self.history),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -215,9 +204,7 @@ class SACRCBFTrainer(CollectorLoop):
         self.optimizer.load_state_dict(state["optimizer"])
         self.buffer.load_state_dict(state["buffer"])
         set_rng_states(state["rng"], self.rng)
-        self.history = [dict(h) for h in state["history"]]
-        self.batches_done = int(state["collected"])
-        self.frames = int(state["frames"])
+        self.load_loop_state(state)
 
     # ---- training ----------------------------------------------------------------------------
     def distill_term(self, batch) -> torch.Tensor:
