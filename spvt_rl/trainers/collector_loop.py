@@ -9,6 +9,7 @@ moves the progress bar. `fit(stop_after)` stops after that many batches (a resum
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Mapping
@@ -132,11 +133,44 @@ class CollectorLoop(Resumable):
 
 
 class BaselineLoop(CollectorLoop):
-    """A baseline trainer built from `cfg` alone: `SETTINGS.from_config(cfg)` gives its
-    settings, the constructor takes (task, generator, anchor, settings, seed=, checkpoint=,
-    logger=, device=)."""
+    """A baseline trainer built from `cfg` alone (`SETTINGS.from_config(cfg)`: settings with
+    `batches`, `frames_per_batch`, `num_envs`, `obs`, `progress`). The constructor keeps the
+    common pieces: a trainable copy of the anchor as `controller`, a seeded `rng`, the loop's
+    sizes; then `build()`, the subclass's networks, loss and optimiser."""
 
     SETTINGS: Any
+
+    def __init__(
+        self,
+        task: Task,
+        generator: nn.Module,
+        anchor: nn.Module,
+        settings: Any,
+        *,
+        seed: int = 0,
+        checkpoint: Path | None = None,
+        logger: Any | None = None,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.task = task
+        self.generator = generator
+        self.settings = settings
+        self.seed = int(seed)
+        self.checkpoint = checkpoint
+        self.logger = logger
+        self.device = torch.device(device)
+        self.rng = torch.Generator().manual_seed(self.seed)
+        self.controller = copy.deepcopy(anchor).eval()
+        for p in self.controller.parameters():
+            p.requires_grad_(True)
+        self.total_batches, self.frames_per_batch = settings.batches, settings.frames_per_batch
+        self.num_envs, self.obs, self.progress = settings.num_envs, settings.obs, settings.progress
+        self.build()
+        self.init_loop()
+
+    def build(self) -> None:
+        """The subclass's networks, loss and optimiser."""
+        raise NotImplementedError
 
     @classmethod
     def from_config(

@@ -13,10 +13,8 @@ above `cost_limit`. The actor starts from the anchor, like SPVT.
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -27,7 +25,6 @@ from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives.value import GAE
 
 from spvt_rl.objectives.respo import RESPOLoss, reach_targets
-from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.collector_loop import BaselineLoop
 from spvt_rl.trainers.ppo_common import (
     PPOModules,
@@ -96,7 +93,7 @@ class RESPOSettings:
         return s
 
     @property
-    def updates(self) -> int:
+    def batches(self) -> int:
         return self.total_steps // self.frames_per_batch
 
 
@@ -113,28 +110,9 @@ class RESPOTrainer(BaselineLoop):
     LOOP_NAME = "RESPO updates"
     LOG_PREFIX = "respo/"
 
-    def __init__(
-        self,
-        task: Task,
-        generator: nn.Module,
-        anchor: nn.Module,
-        settings: RESPOSettings,
-        *,
-        seed: int = 0,
-        checkpoint: Path | None = None,
-        logger: Any | None = None,
-        device: str | torch.device = "cpu",
-    ) -> None:
-        self.task = task
-        self.generator = generator
-        self.settings = s = settings
-        self.seed = int(seed)
-        self.checkpoint = checkpoint
-        self.logger = logger
-        self.device = torch.device(device)
-        self.controller = copy.deepcopy(anchor).eval()
-        for p in self.controller.parameters():
-            p.requires_grad_(True)
+    def build(self) -> None:
+        """The networks, loss and optimiser (after `BaselineLoop.__init__`'s common part)."""
+        s, task = self.settings, self.task
         ppo = make_ppo_modules(
             self.controller, task.action_dim, task.state_dim, critic_hidden=s.critic_hidden,
             gamma=s.gamma, lmbda=s.gae_lambda, clip_epsilon=s.clip_epsilon,
@@ -163,16 +141,12 @@ class RESPOTrainer(BaselineLoop):
             self.controller, ppo.actor, ppo.critic, self.loss, self.targets
         )  # ppo_update runs `targets` then this loss
         self.optimizer = actor_critic_adam(self.loss, ppo.actor, actor_lr=s.actor_lr, lr=s.lr)
-        self.rng = torch.Generator().manual_seed(self.seed)
-        self.total_batches, self.frames_per_batch = s.updates, s.frames_per_batch
-        self.num_envs, self.obs, self.progress = s.num_envs, s.obs, s.progress
-        self.init_loop()
 
     # ---- bookkeeping -------------------------------------------------------------------------
     def describe(self) -> str:
         s = self.settings
         return (
-            f"RESPO: {s.updates} updates x {s.frames_per_batch} steps, {s.ppo_epochs} epochs per "
+            f"RESPO: {s.batches} updates x {s.frames_per_batch} steps, {s.ppo_epochs} epochs per "
             f"update, minibatch {s.minibatch_size}, lr {s.lr:g}, reach gamma {s.reach_gamma}, "
             f"lambda {float(self.loss.lagrange):.3g}"
         )

@@ -21,10 +21,8 @@ The actor starts from the anchor, like SPVT, and trains for `train.total_steps` 
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -36,7 +34,6 @@ from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from spvt_rl.tasks.base import Task
 from spvt_rl.tasks.cbf import PathFollowingCBF
 from spvt_rl.trainers.collector_loop import BaselineLoop
 from spvt_rl.trainers.ppo_common import actor_critic_adam, loss_total, make_actor
@@ -123,32 +120,12 @@ class SACRCBFTrainer(BaselineLoop):
     LOOP_NAME = "SAC-RCBF batches"
     LOG_PREFIX = "sac_rcbf/"
 
-    def __init__(
-        self,
-        task: Task,
-        generator: nn.Module,
-        anchor: nn.Module,
-        settings: SACRCBFSettings,
-        *,
-        seed: int = 0,
-        checkpoint: Path | None = None,
-        logger: Any | None = None,
-        device: str | torch.device = "cpu",
-    ) -> None:
-        self.task = task
-        self.generator = generator
-        self.settings = s = settings
-        self.seed = int(seed)
-        self.checkpoint = checkpoint
-        self.logger = logger
-        self.device = torch.device(device)
-        self.rng = torch.Generator().manual_seed(self.seed)
+    def build(self) -> None:
+        """The networks, loss and optimiser (after `BaselineLoop.__init__`'s common part)."""
+        s, task = self.settings, self.task
         self.cbf = PathFollowingCBF(
             task, gamma=s.cbf_gamma, lookahead_s=s.cbf_lookahead_s, margin=s.cbf_margin
         )
-        self.controller = copy.deepcopy(anchor).eval()
-        for p in self.controller.parameters():
-            p.requires_grad_(True)
         spec = Bounded(-1.0, 1.0, shape=(task.action_dim,), dtype=torch.float32)
         self.actor = make_actor(
             self.controller, task.action_dim, init_scale=s.init_scale, action_spec=spec
@@ -177,9 +154,6 @@ class SACRCBFTrainer(BaselineLoop):
             storage=LazyTensorStorage(s.buffer_size), sampler=RandomSampler(),
             batch_size=s.batch_size, generator=self.rng,
         )  # fmt: skip
-        self.total_batches, self.frames_per_batch = s.batches, s.frames_per_batch
-        self.num_envs, self.obs, self.progress = s.num_envs, s.obs, s.progress
-        self.init_loop()
 
     # ---- bookkeeping -------------------------------------------------------------------------
     def describe(self) -> str:
