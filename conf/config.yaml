@@ -233,4 +233,5 @@ compare:
     vsrl: [trainer=vsrl]               # (the drone: VSRL reports that it cannot run)
     spvt_no_atd: [adaptive.enabled=false]   # ablations: without the adaptive set S_A ...
     spvt_no_curriculum: [curriculum=off]    # ... and with the final K from the first epoch
+    spvt_diffusion: [generator=diffusion]   # ... and a diffusion generator (certified under it)
   table_ks: [5, 10, 15, 20]  # horizons of the table (verify runs to K = max(these, verify.k_max))

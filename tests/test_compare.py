@@ -11,7 +11,9 @@ import sys
 
 from tests.conftest import REPO_ROOT
 
-METHODS = ["spvt", "sac_rcbf", "respo", "vsrl", "spvt_no_atd", "spvt_no_curriculum"]
+METHODS = [
+    "spvt", "sac_rcbf", "respo", "vsrl", "spvt_no_atd", "spvt_no_curriculum", "spvt_diffusion",
+]  # fmt: skip
 
 
 def test_compare_multirun_writes_every_method_and_the_seed_table(tmp_path):
@@ -24,6 +26,7 @@ def test_compare_multirun_writes_every_method_and_the_seed_table(tmp_path):
     }
     args = [
         "-m", "task=lane", "preset=smoke", "seed=0,1", "train.threads=1",
+        "compare.table_ks=[5,10]",
         # a VSRL whose input budget is below lane's 128 pixels: the infeasible-method row
         "+compare.methods.vsrl_small=[\"trainer=vsrl\",\"trainer.max_input_dim=8\"]",
     ]  # fmt: skip
@@ -50,8 +53,12 @@ def test_compare_multirun_writes_every_method_and_the_seed_table(tmp_path):
         assert "![SPV lower bounds](verify/spv_curve.png)" in report
         assert (job / "verify" / "spv_curve.png").is_file()
         assert (job / "evaluate" / "eval_returns.png").is_file()
-        for name in METHODS:
+        for name in METHODS[:-1]:
             assert f"| {name} |" in report
+        # the diffusion ablation is certified under its own generator, on the same states
+        assert "| spvt_diffusion (own generator) |" in report
+        assert rows["spvt_diffusion"]["generator"] == "own"
+        assert (job / "verify_spvt_diffusion" / "spv_curve.csv").is_file()
         assert "| vsrl_small | failed:" in report
     seeds = (sweep / "compare.md").read_text()
     assert "over 2 runs" in seeds and " +- " in seeds

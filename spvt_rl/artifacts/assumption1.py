@@ -66,7 +66,9 @@ def assess_generator(
 
     device = resolve_device(cfg.device)
     generator = load_module(artifact / GENERATOR_FILE).to(device)
-    encoder = load_module(artifact / ENCODER_FILE).to(device) if settings["encoder_init"] else None
+    has_encoder = (artifact / ENCODER_FILE).is_file()  # a diffusion generator has none
+    use_encoder = settings["encoder_init"] and has_encoder
+    encoder = load_module(artifact / ENCODER_FILE).to(device) if use_encoder else None
     heldout = torch.load(artifact / HELDOUT_FILE, weights_only=True)
     data = load_generator_data(cfg, task)
     if settings["max_images"] is not None:

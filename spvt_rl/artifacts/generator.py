@@ -40,6 +40,7 @@ from spvt_rl.runtime import make_generator, resolve_device, seed_everything, tor
 from spvt_rl.stages import Stage, make_stage, task_key
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
+from spvt_rl.trainers.diffusion import DiffusionSettings, fit_diffusion, heldout_sample_metrics
 from spvt_rl.trainers.gan import CGANTrainer, GANSettings, heldout_metrics
 
 GENERATOR_FILE = "generator.pt"
@@ -152,7 +153,16 @@ def generator_arch(
             "n_res_blocks": int(g["n_res_blocks"]),
             "n_upsample": int(g["n_upsample"]),
         }
-    raise ValueError(f"generator.kind={g['kind']!r} has no cGAN trainer (mlp, additive or cnn)")
+    if g["kind"] == "diffusion":
+        return {
+            "kind": "diffusion_generator",
+            **common,
+            "hidden": [int(h) for h in g["hidden"]],
+            "steps": int(g["steps"]),
+        }
+    raise ValueError(
+        f"generator.kind={g['kind']!r} is not a known generator (mlp, additive, cnn or diffusion)"
+    )
 
 
 # ---- the stage ---------------------------------------------------------------------------------
@@ -228,6 +238,9 @@ def ensure_generator(
 def _build_generator(
     cfg: DictConfig, out: Path, latent_dim: int | None, resume: Path, log_dir: Path
 ) -> None:
+    if str(cfg.generator.kind) == "diffusion":
+        _build_diffusion_generator(cfg, out, latent_dim)
+        return
     t0 = time.perf_counter()
     task = make_task(cfg.task)
     device = resolve_device(cfg.device)
@@ -336,6 +349,51 @@ def _build_generator(
     )
 
 
+def _build_diffusion_generator(cfg: DictConfig, out: Path, latent_dim: int | None) -> None:
+    """The generator ablation (`generator=diffusion`, `spvt_rl.trainers.diffusion`): the same
+    data, split and files as the cGAN stage, without an encoder or discriminator."""
+    t0 = time.perf_counter()
+    task = make_task(cfg.task)
+    device = resolve_device(cfg.device)
+    rng = seed_everything(int(cfg.seed))
+    data = load_generator_data(cfg, task)
+    dim = resolve_latent_dim(cfg, task, latent_dim)
+    images = data["images"].float()
+    conditions = task.condition(data["states"].float())
+    tr, ho = data["train_index"], data["heldout_index"]
+    source = _source_config(cfg)
+    if source is not None:
+        src_dir = generator_artifact(source)
+        arch = dict(load_checkpoint(src_dir / GENERATOR_FILE)["arch"])
+        _check_transfer(arch, task, dim, cfg.gan.finetune_from)
+        generator = load_module(src_dir / GENERATOR_FILE, eval_mode=False)
+    else:
+        arch = generator_arch(cfg, task, dim, condition_scale_for(conditions[tr]))
+        generator = build_module(arch)
+    generator = generator.to(device)
+    x_tr, c_tr = images[tr].to(device), conditions[tr].to(device)
+    x_ho, c_ho = images[ho].to(device), conditions[ho].to(device)
+    history = fit_diffusion(
+        generator, x_tr, c_tr, float(task.latent_bound), DiffusionSettings.from_gan(cfg.gan),
+        rng, val_images=x_ho, val_conditions=c_ho, progress=bool(cfg.gan.progress),
+    )  # fmt: skip
+    generator.eval()
+    metrics = heldout_sample_metrics(
+        generator, x_ho, c_ho, float(task.latent_bound), make_generator(int(cfg.seed) + 1)
+    )
+    metrics.update(
+        task=task.name, kind="diffusion", latent_dim=dim, latent_bound=float(task.latent_bound),
+        steps=int(generator.steps), n_train=int(tr.numel()), n_heldout=int(ho.numel()),
+        epochs=len(history), train_seconds=round(time.perf_counter() - t0, 2),
+        dataset_key=data["key"], finetuned_from=cfg.gan.get("finetune_from"),
+    )  # fmt: skip
+    save_checkpoint(out / GENERATOR_FILE, generator, arch, metrics=metrics)
+    torch.save(ho.clone(), out / HELDOUT_FILE)
+    (out / METRICS_FILE).write_text(json.dumps(metrics, indent=2) + "\n")
+    (out / "config.json").write_text(json.dumps(to_container(cfg.gan), indent=2) + "\n")
+    write_history_csv(out / HISTORY_FILE, history)
+
+
 def _encoder_arch(cfg: DictConfig, task: Task, dim: int, scale: list[float]) -> dict[str, Any]:
     return {
         "kind": "latent_encoder",
@@ -387,9 +445,18 @@ def publish_generator(cfg: DictConfig, out_dir: Path) -> Path:
     path = generator_artifact(cfg, log_dir=out_dir)
     copy_into_run(path, out_dir, (METRICS_FILE, PREVIEW_FILE, HISTORY_FILE), cfg)
     metrics = json.loads((path / METRICS_FILE).read_text())
+    if metrics.get("kind") == "diffusion":
+        summary = (
+            f"held-out L1 of g(s, z) {metrics['heldout_l1_random_z']:.4f} (best of 8 draws "
+            f"{metrics['heldout_l1_best_of_samples']:.4f}), pixel range over z "
+            f"{metrics['pixel_range_over_z']:.3f}"
+        )
+    else:
+        summary = (
+            f"held-out recon MSE {metrics['recon_mse']:.5f}, best-of-{int(metrics['k'])} MSE "
+            f"{metrics['best_of_k_mse']:.5f}, mean-image baseline {metrics['mean_image_mse']:.5f}"
+        )
     print(
-        f"[spvt-rl] generator {task.name}: held-out recon MSE {metrics['recon_mse']:.5f}, "
-        f"best-of-{int(metrics['k'])} MSE {metrics['best_of_k_mse']:.5f}, mean-image baseline "
-        f"{metrics['mean_image_mse']:.5f} ({time.perf_counter() - t0:.1f} s) -> {path}"
+        f"[spvt-rl] generator {task.name}: {summary} ({time.perf_counter() - t0:.1f} s) -> {path}"
     )
     return path

@@ -18,6 +18,7 @@ from torch import nn
 from spvt_rl import atomic
 from spvt_rl.models.cnn_generator import CNNGenerator
 from spvt_rl.models.controller import MLPController
+from spvt_rl.models.diffusion import DiffusionGenerator
 from spvt_rl.models.generator import AdditiveLatentGenerator, MLPGenerator
 
 FORMAT = "spvt-rl/1"
@@ -26,6 +27,7 @@ _BUILDERS: dict[str, Callable[..., nn.Module]] = {
     "mlp_generator": MLPGenerator,
     "cnn_generator": CNNGenerator,
     "additive_generator": AdditiveLatentGenerator,
+    "diffusion_generator": DiffusionGenerator,
     "mlp_controller": MLPController,
 }
 

@@ -28,17 +28,24 @@ COMPARE_MD = "compare.md"
 
 def comparison_rows(
     methods: Sequence[str],
-    curve_csv: Path,
+    curve_csvs: Mapping[str, Path],
     eval_json: Path,
     table_ks: Sequence[int],
     failures: Mapping[str, str],
+    own_generator: Sequence[str] = (),
 ) -> list[dict[str, Any]]:
-    """One dict per method: return statistics, lower bounds at `table_ks`, failure reason."""
-    curves = read_curve_csv(curve_csv) if curve_csv.is_file() else []
+    """One dict per method: return statistics, lower bounds at `table_ks` (from the method's
+    `spv_curve.csv` in `curve_csvs`), failure reason, and whether it was certified under its
+    own generator."""
     evaluation = json.loads(eval_json.read_text()) if eval_json.is_file() else {}
     rows = []
     for name in methods:
-        row: dict[str, Any] = {"method": name, "failed": failures.get(name, "")}
+        path = curve_csvs.get(name)
+        curves = read_curve_csv(path) if path is not None and path.is_file() else []
+        row: dict[str, Any] = {
+            "method": name, "failed": failures.get(name, ""),
+            "generator": "own" if name in own_generator else "shared",
+        }  # fmt: skip
         ev = evaluation.get(name)
         if ev is not None:
             row.update(
@@ -61,7 +68,7 @@ def _columns(table_ks: Sequence[int]) -> list[str]:
     return [
         "method", "return_mean", "return_std", "violations", "episodes",
         *(f"hoeffding_K{k}" for k in table_ks), *(f"clopper_pearson_K{k}" for k in table_ks),
-        "above_dynamics_only", "failed",
+        "above_dynamics_only", "generator", "failed",
     ]  # fmt: skip
 
 
@@ -112,11 +119,12 @@ def markdown_table(
         def col(key: str, ok=ok) -> list[float]:
             return [r.get(key, math.nan) for r in ok]
 
+        label = f"{name} (own generator)" if ok[0].get("generator") == "own" else name
         hoeff = " / ".join(_cell(col(f"hoeffding_K{k}"), 3) for k in table_ks)
         cp = " / ".join(_cell(col(f"clopper_pearson_K{k}"), 3) for k in table_ks)
         episodes = ok[0].get("episodes", "")
         lines.append(
-            f"| {name} | {_cell(col('return_mean'), 2)} | {_cell(col('return_std'), 2)} | "
+            f"| {label} | {_cell(col('return_mean'), 2)} | {_cell(col('return_std'), 2)} | "
             f"{_cell(col('violations'), 0 if len(ok) == 1 else 1)}/{episodes:.0f} | {hoeff} | {cp} | "
             f"{_cell(col('above_dynamics_only'), 3)} |"
         )
@@ -138,7 +146,9 @@ def write_comparison(
         f"initial states (CROWN, delta = {meta['delta']}, never trained on) and evaluated on "
         f"the same {meta['episodes']} episodes ({meta['obs']} observations). Lower bounds are "
         "on P(safe for K steps); 'above dynamics-only' is the largest verified - dynamics-only "
-        "fraction over K (0: the certificate cannot tell the method from any other).",
+        "fraction over K (0: the certificate cannot tell the method from any other). A method "
+        "marked 'own generator' trained on, and is certified under, its own generator "
+        f"(`verify_<method>/`); the others under the task's (`verify/`).",
         "",
         *markdown_table([rows], table_ks),
         "",
@@ -161,9 +171,12 @@ def read_comparison_csv(path: Path) -> list[dict[str, Any]]:
         rows = list(csv.DictReader(fh))
     out = []
     for row in rows:
-        parsed: dict[str, Any] = {"method": row["method"], "failed": row.get("failed", "")}
+        parsed: dict[str, Any] = {
+            "method": row["method"], "failed": row.get("failed", ""),
+            "generator": row.get("generator", "shared"),
+        }  # fmt: skip
         for key, value in row.items():
-            if key in ("method", "failed") or value in ("", None):
+            if key in ("method", "failed", "generator") or value in ("", None):
                 continue
             parsed[key] = float(value)
         out.append(parsed)

@@ -6,8 +6,10 @@
    refuses the task (`TrainingInfeasible`, e.g. VSRL on image inputs it cannot verify) keeps
    its row with the reason.
 2. One `verify` run of the anchor and every trained controller on the same held-out initial
-   states (`verify/`; to K = the larger of `verify.k_max` and the table's horizons), one
-   `evaluate` run on the same episodes (`evaluate/`).
+   states (`verify/`; to K = the larger of `verify.k_max` and the table's horizons); a method
+   that trains on another generator (the ablation `generator=diffusion`) is certified under
+   that generator, on the same states, in `verify_<method>/`. One `evaluate` run of all on
+   the same true-camera episodes (`evaluate/`).
 3. `compare.csv` and `compare.md` (`spvt_rl.reports.compare`); inside a multirun over seeds the
    sweep folder also gets the table over all finished jobs.
 """
@@ -34,6 +36,7 @@ from spvt_rl.workflows.train import CONTROLLER_FILE, run_training
 from spvt_rl.workflows.verify import run_verify
 
 SPV_STATES_FILE = "spv_states.pt"
+CURVE_FILE = "spv_curve.csv"
 
 
 def method_config(cfg: DictConfig, overrides: Sequence[str], method: Sequence[str]) -> DictConfig:
@@ -68,35 +71,48 @@ def run_compare(
     states_file = out_dir / SPV_STATES_FILE
     torch.save(task.to_user_units(spv_states.cpu()), states_file)
 
-    specs, failures = [ANCHOR], {}
+    specs, failures, own_generator = [ANCHOR], {}, {}
     for name, method in methods.items():
         t0 = time.perf_counter()
         print(f"[spvt-rl] compare: training {name} ({' '.join(method) or 'defaults'})")
+        mcfg = method_config(cfg, overrides, method)
         try:
-            run_training(method_config(cfg, overrides, method), out_dir / "train" / name)
-            specs.append(f"{name}:{out_dir / 'train' / name / CONTROLLER_FILE}")
+            run_training(mcfg, out_dir / "train" / name)
         except TrainingInfeasible as err:
             failures[name] = str(err)
             print(f"[spvt-rl] compare: {name} failed: {err}")
+        else:
+            spec = f"{name}:{out_dir / 'train' / name / CONTROLLER_FILE}"
+            if to_container(mcfg.generator) != to_container(cfg.generator):
+                own_generator[name] = (mcfg, spec)  # certified under the generator it trained on
+            else:
+                specs.append(spec)
         seconds[f"train {name}"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     k_max = max(int(cfg.verify.k_max), *(int(k) for k in cfg.compare.table_ks))
-    verify_values = {
-        "verify.initial_states": str(states_file), "verify.controllers": specs,
-        "verify.k_max": k_max,
-    }  # fmt: skip
-    run_verify(_with(cfg, verify_values), out_dir / "verify")
+    curves = {name: out_dir / "verify" / CURVE_FILE for name in [ANCHOR, *methods]}
+    runs = [(cfg, specs, out_dir / "verify")]
+    for name, (mcfg, spec) in own_generator.items():
+        runs.append((mcfg, [spec], out_dir / f"verify_{name}"))
+        curves[name] = out_dir / f"verify_{name}" / CURVE_FILE
+    for run_cfg, run_specs, run_dir in runs:
+        values = {
+            "verify.initial_states": str(states_file), "verify.controllers": run_specs,
+            "verify.k_max": k_max,
+        }  # fmt: skip
+        run_verify(_with(run_cfg, values), run_dir)
     seconds["verify"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     obs = "camera" if has_camera(task) else "generator"
-    run_evaluation(_with(cfg, {"controllers": specs, "evaluate.obs": obs}), out_dir / "evaluate")
+    every = specs + [spec for _, spec in own_generator.values()]
+    run_evaluation(_with(cfg, {"controllers": every, "evaluate.obs": obs}), out_dir / "evaluate")
     seconds["evaluate"] = time.perf_counter() - t0
 
     table_ks = [int(k) for k in cfg.compare.table_ks]
     rows = comparison_rows(
-        [ANCHOR, *methods], out_dir / "verify" / "spv_curve.csv",
-        out_dir / "evaluate" / "eval_summary.json", table_ks, failures,
+        [ANCHOR, *methods], curves, out_dir / "evaluate" / "eval_summary.json", table_ks,
+        failures, own_generator=list(own_generator),
     )  # fmt: skip
     meta = {
         "task": task.name, "preset": cfg.get("preset_name", "?"), "seed": int(cfg.seed),
