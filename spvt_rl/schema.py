@@ -234,6 +234,7 @@ class PipelineSchema:
 @dataclass
 class CompareSchema:
     methods: Any = MISSING  # {name: [override, ...]}: the methods compared with the anchor
+    only: Optional[list[str]] = MISSING  # run these of `methods` (None: all)
     table_ks: list[int] = MISSING
 
 

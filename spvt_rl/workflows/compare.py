@@ -66,6 +66,14 @@ def run_compare(
         raise ValueError("compare.methods must map method names to lists of overrides")
     if ANCHOR in methods:
         raise ValueError("compare.methods must not name 'anchor': the anchor is always compared")
+    only = cfg.compare.get("only")
+    if only is not None:
+        unknown = sorted(set(only) - set(methods))
+        if unknown:
+            raise ValueError(
+                f"compare.only names unknown methods {unknown}; known: {list(methods)}"
+            )
+        methods = {name: methods[name] for name in only}
     seconds: dict[str, float] = {}
     _, spv_states, _ = split_initial_states(cfg, task)
     states_file = out_dir / SPV_STATES_FILE
