@@ -235,4 +235,5 @@ compare:
     spvt_no_curriculum: [curriculum=off]    # ... and with the final K from the first epoch
     spvt_diffusion: [generator=diffusion]   # ... and a diffusion generator (certified under it)
   only: null               # a list of method names to run (null: every method above)
-  table_ks: [5, 10, 15, 20]  # horizons of the table (verify runs to K = max(these, verify.k_max))
+  table_ks: ${oc.select:task.compare_table_ks,[5,10,15,20]}   # horizons of the table (taxi:
+                           # its own); verify runs to K = max(these, verify.k_max)

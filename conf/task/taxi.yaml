@@ -16,6 +16,8 @@ params:
   render_factor: 4        # render at 4x the 8x16 image and area-average
 anchor:                   # the anchor recipe on taxi (read by generator=additive's `anchor`)
   latent_width_weight: 0.1   # 0.03 leaves taxi's anchor only 0.075 above the dynamics-only line
+compare_table_ks: [10, 30, 50, 70]   # compare's table: every state verifies for any action
+                          # up to K = 15, the horizons that tell controllers apart are longer
 quick:                    # preset=quick: taxi's dynamics are slow (every state verifies to K = 15)
   verify_k_max: 70
   curriculum_k_end: 40
