@@ -3,6 +3,7 @@
 name: minicity
 data_n: 400               # the paper's hand-labelled set
 generator_finetune_from: lane   # as in the paper: fine-tune the lane generator on these images
+compare_table_ks: [10, 20, 25, 30]   # compare's table: the dynamics alone keep 98% safe to K = 20
 params:
   speed: 0.5              # 1:10 of the lane car [m/s]
   wheelbase: 0.25         # [m]
