@@ -233,7 +233,8 @@ compare:
     vsrl: [trainer=vsrl]               # (the drone: VSRL reports that it cannot run)
     spvt_no_atd: [adaptive.enabled=false]   # ablations: without the adaptive set S_A ...
     spvt_no_curriculum: [curriculum=off]    # ... and with the final K from the first epoch
-    spvt_diffusion: [generator=diffusion]   # ... and a diffusion generator (certified under it)
+    spvt_diffusion: [generator=diffusion, pretrain.latent_width_weight=0]   # ... and a diffusion
+                           # generator, from a plain imitation anchor (certified under it)
   only: null               # a list of method names to run (null: every method above)
   table_ks: ${oc.select:task.compare_table_ks,[5,10,15,20]}   # horizons of the table (taxi:
                            # its own); verify runs to K = max(these, verify.k_max)
