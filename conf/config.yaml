@@ -233,8 +233,9 @@ compare:
     vsrl: [trainer=vsrl]               # (the drone: VSRL reports that it cannot run)
     spvt_no_atd: [adaptive.enabled=false]   # ablations: without the adaptive set S_A ...
     spvt_no_curriculum: [curriculum=off]    # ... and with the final K from the first epoch
-    spvt_diffusion: [generator=diffusion, pretrain.latent_width_weight=0]   # ... and a diffusion
-                           # generator, from a plain imitation anchor (certified under it)
+    # the diffusion-generator ablation is opt-in: its bound through 4 denoising MLPs costs about
+    # 1-2 min per step at N = 200 on 2 cores (README); add it with
+    # '+compare.methods.spvt_diffusion=["generator=diffusion","pretrain.latent_width_weight=0"]'
   only: null               # a list of method names to run (null: every method above)
   table_ks: ${oc.select:task.compare_table_ks,[5,10,15,20]}   # horizons of the table (taxi:
                            # its own); verify runs to K = max(these, verify.k_max)

@@ -40,10 +40,12 @@ def _rows(job):
 def test_compare_runs_every_method_and_records_a_refusal(tmp_path, home):
     # a VSRL whose input budget is below lane's 128 pixels: the infeasible-method row
     _run(tmp_path, home, "hydra.run.dir=one",
-         '+compare.methods.vsrl_small=["trainer=vsrl","trainer.max_input_dim=8"]')  # fmt: skip
+         '+compare.methods.vsrl_small=["trainer=vsrl","trainer.max_input_dim=8"]',
+         '+compare.methods.spvt_diffusion=["generator=diffusion","pretrain.latent_width_weight=0"]',
+    )  # fmt: skip
     job = tmp_path / "one"
     rows = _rows(job)
-    assert list(rows) == ["anchor", *METHODS, "vsrl_small"]
+    assert list(rows) == ["anchor", *METHODS[:-1], "vsrl_small", "spvt_diffusion"]
     for name in ["anchor", *METHODS]:
         row = rows[name]
         assert not row["failed"], (name, row["failed"])
@@ -62,6 +64,15 @@ def test_compare_runs_every_method_and_records_a_refusal(tmp_path, home):
     assert rows["spvt_diffusion"]["generator"] == "own"
     assert (job / "verify_spvt_diffusion" / "spv_curve.csv").is_file()
     assert "| vsrl_small | failed:" in report
+    # the run's files re-tabulate at other horizons without re-running anything
+    table = subprocess.run(
+        [sys.executable, str(REPO_ROOT / "tools" / "compare_table.py"), str(job), "--ks", "3", "7"],
+        capture_output=True, text=True, timeout=120, check=True,
+        env={**os.environ, "PYTHONPATH": str(REPO_ROOT)},
+    ).stdout  # fmt: skip
+    assert "Hoeffding LB K=3 / 7" in table and "| spvt_diffusion (own generator) |" in table
+    anchor_row = next(line for line in table.splitlines() if line.startswith("| anchor |"))
+    assert f"{float(rows['anchor']['return_mean']):.2f}" in anchor_row
 
 
 def test_a_multirun_over_seeds_adds_the_mean_and_std_table(tmp_path, home):
