@@ -122,10 +122,10 @@ def markdown_table(
         label = f"{name} (own generator)" if ok[0].get("generator") == "own" else name
         hoeff = " / ".join(_cell(col(f"hoeffding_K{k}"), 3) for k in table_ks)
         cp = " / ".join(_cell(col(f"clopper_pearson_K{k}"), 3) for k in table_ks)
-        episodes = ok[0].get("episodes", "")
+        episodes = _num(ok[0].get("episodes"), 0)  # "-" without an evaluation
         lines.append(
             f"| {label} | {_cell(col('return_mean'), 2)} | {_cell(col('return_std'), 2)} | "
-            f"{_cell(col('violations'), 0 if len(ok) == 1 else 1)}/{episodes:.0f} | {hoeff} | {cp} | "
+            f"{_cell(col('violations'), 0 if len(ok) == 1 else 1)}/{episodes} | {hoeff} | {cp} | "
             f"{_cell(col('above_dynamics_only'), 3)} |"
         )
     return lines
