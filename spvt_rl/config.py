@@ -84,6 +84,15 @@ def compose_with(
     return cfg
 
 
+def with_values(cfg: DictConfig, values: Mapping[str, Any]) -> DictConfig:
+    """A copy of `cfg` with dotted keys set to `values` ({"verify.n": 20}): how a workflow
+    runs a stage with its own settings, without composing override strings."""
+    out = cfg.copy()
+    for key, value in values.items():
+        OmegaConf.update(out, key, value, merge=False)
+    return out
+
+
 def sibling_config(cfg: DictConfig, task_name: str) -> DictConfig:
     """The config another task's pipeline would use with this run's preset, seed, home, device.
 

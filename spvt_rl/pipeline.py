@@ -24,7 +24,7 @@ from spvt_rl.artifacts.anchor import publish_anchor
 from spvt_rl.artifacts.assumption1 import publish_assumption1
 from spvt_rl.artifacts.dataset import publish_dataset
 from spvt_rl.artifacts.generator import publish_generator
-from spvt_rl.config import hydra_command
+from spvt_rl.config import hydra_command, with_values
 from spvt_rl.reports.pipeline import write_report
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.rollout import has_camera
@@ -35,14 +35,6 @@ from spvt_rl.workflows.verify import run_verify
 
 TIMINGS_FILE = "timings.csv"
 SPV_STATES_FILE = "spv_states.pt"
-
-
-def _with(cfg: DictConfig, **updates: Any) -> DictConfig:
-    """A copy of `cfg` with dotted keys replaced (the pipeline's per-stage settings)."""
-    out = cfg.copy()
-    for key, value in updates.items():
-        OmegaConf.update(out, key.replace("__", "."), value, merge=False)
-    return out
 
 
 class _Clock:
@@ -85,16 +77,15 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     states_file = out_dir / SPV_STATES_FILE
     torch.save(task.to_user_units(spv_states.cpu()), states_file)
 
-    clock("train", lambda d: run_training(_with(cfg, train__spv=False), d))
+    clock("train", lambda d: run_training(with_values(cfg, {"train.spv": False}), d))
     controller_file = out_dir / "train" / CONTROLLER_FILE
     controllers = ["anchor", f"spvt:{controller_file}"]
     clock(
         "verify",
         lambda d: run_verify(
-            _with(
+            with_values(
                 cfg,
-                verify__initial_states=str(states_file),
-                verify__controllers=controllers,
+                {"verify.initial_states": str(states_file), "verify.controllers": controllers},
             ),
             d,
         ),
@@ -102,7 +93,9 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     obs = "camera" if has_camera(task) else "generator"
     clock(
         "evaluate",
-        lambda d: run_evaluation(_with(cfg, controllers=controllers, evaluate__obs=obs), d),
+        lambda d: run_evaluation(
+            with_values(cfg, {"controllers": controllers, "evaluate.obs": obs}), d
+        ),
     )
     total = time.perf_counter() - t_start
     with atomic.atomic_open(out_dir / TIMINGS_FILE, newline="") as fh:

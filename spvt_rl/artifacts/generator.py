@@ -235,6 +235,21 @@ def ensure_generator(
     return generator
 
 
+def _stage_inputs(cfg: DictConfig, latent_dim: int | None) -> tuple[Task, Any, Any, dict, int]:
+    """What every generator build starts from: the task, device, seeded RNG, the image-state
+    data with its train / held-out split (both non-empty, checked) and the latent size."""
+    task = make_task(cfg.task)
+    device = resolve_device(cfg.device)
+    rng = seed_everything(int(cfg.seed))
+    data = load_generator_data(cfg, task)
+    if data["train_index"].numel() == 0 or data["heldout_index"].numel() == 0:
+        raise ValueError(
+            f"dataset of {data['images'].shape[0]} images leaves an empty train or held-out "
+            f"split (gan.heldout_fraction={cfg.gan.heldout_fraction})"
+        )
+    return task, device, rng, data, resolve_latent_dim(cfg, task, latent_dim)
+
+
 def _build_generator(
     cfg: DictConfig, out: Path, latent_dim: int | None, resume: Path, log_dir: Path
 ) -> None:
@@ -242,21 +257,10 @@ def _build_generator(
         _build_diffusion_generator(cfg, out, latent_dim)
         return
     t0 = time.perf_counter()
-    task = make_task(cfg.task)
-    device = resolve_device(cfg.device)
-    rng = seed_everything(int(cfg.seed))
-    data = load_generator_data(cfg, task)
-    dim = resolve_latent_dim(cfg, task, latent_dim)
+    task, device, rng, data, dim = _stage_inputs(cfg, latent_dim)
     settings = GANSettings.from_mapping(to_container(cfg.gan))
-
-    images = data["images"].float()
-    conditions = task.condition(data["states"].float())
+    images, conditions = data["images"].float(), task.condition(data["states"].float())
     tr, ho = data["train_index"], data["heldout_index"]
-    if tr.numel() == 0 or ho.numel() == 0:
-        raise ValueError(
-            f"dataset of {images.shape[0]} images leaves an empty train or held-out split "
-            f"(gan.heldout_fraction={cfg.gan.heldout_fraction})"
-        )
 
     source = _source_config(cfg)
     if source is not None:
@@ -353,13 +357,8 @@ def _build_diffusion_generator(cfg: DictConfig, out: Path, latent_dim: int | Non
     """The generator ablation (`generator=diffusion`, `spvt_rl.trainers.diffusion`): the same
     data, split and files as the cGAN stage, without an encoder or discriminator."""
     t0 = time.perf_counter()
-    task = make_task(cfg.task)
-    device = resolve_device(cfg.device)
-    rng = seed_everything(int(cfg.seed))
-    data = load_generator_data(cfg, task)
-    dim = resolve_latent_dim(cfg, task, latent_dim)
-    images = data["images"].float()
-    conditions = task.condition(data["states"].float())
+    task, device, rng, data, dim = _stage_inputs(cfg, latent_dim)
+    images, conditions = data["images"].float(), task.condition(data["states"].float())
     tr, ho = data["train_index"], data["heldout_index"]
     source = _source_config(cfg)
     if source is not None:

@@ -22,10 +22,10 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from spvt_rl.artifacts.models import ANCHOR
-from spvt_rl.config import compose_with, to_container
+from spvt_rl.config import compose_with, to_container, with_values
 from spvt_rl.reports.compare import aggregate_seeds, comparison_rows, write_comparison
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.rollout import has_camera
@@ -45,13 +45,6 @@ def method_config(cfg: DictConfig, overrides: Sequence[str], method: Sequence[st
     return compose_with(
         {}, {"train.spv": False, "train.resume": True}, [*overrides, *(str(m) for m in method)]
     )
-
-
-def _with(cfg: DictConfig, values: dict[str, Any]) -> DictConfig:
-    out = cfg.copy()
-    for key, value in values.items():
-        OmegaConf.update(out, key, value, merge=False)
-    return out
 
 
 def run_compare(
@@ -109,12 +102,14 @@ def run_compare(
             "verify.initial_states": str(states_file), "verify.controllers": run_specs,
             "verify.k_max": k_max,
         }  # fmt: skip
-        run_verify(_with(run_cfg, values), run_dir)
+        run_verify(with_values(run_cfg, values), run_dir)
     seconds["verify"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     obs = "camera" if has_camera(task) else "generator"
     every = specs + [spec for _, spec in own_generator.values()]
-    run_evaluation(_with(cfg, {"controllers": every, "evaluate.obs": obs}), out_dir / "evaluate")
+    run_evaluation(
+        with_values(cfg, {"controllers": every, "evaluate.obs": obs}), out_dir / "evaluate"
+    )
     seconds["evaluate"] = time.perf_counter() - t0
 
     table_ks = [int(k) for k in cfg.compare.table_ks]
