@@ -39,6 +39,13 @@ def resolve_device(name: str) -> torch.device:
     return device
 
 
+def synchronize(device: torch.device) -> None:
+    """Wait for the work queued on `device` (a no-op on the CPU), so that a timing taken
+    next is the work's and not its launch's."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 

@@ -136,34 +136,45 @@ def _additive_case(batch: int, fused: bool):
 def worker(args: argparse.Namespace) -> None:
     import torch
 
+    from spvt_rl.runtime import resolve_device, synchronize
     from spvt_rl.verify.fusion import bound_composition
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    device = resolve_device(args.device)
     if args.case == "carla":
         module, lo, hi = _carla_case(Path(args.reference_dir), args.batch)
     elif args.case == "drone":
         module, lo, hi = _drone_case(args.batch)
     else:
         module, lo, hi = _additive_case(args.batch, fused=args.case == "additive-fused")
+    module = module.to(device)
+    lo, hi = tuple(t.to(device) for t in lo), tuple(t.to(device) for t in hi)
     options = json.loads(args.options)
     base = _rss_mb()
     times, cpu = [], []
     with torch.no_grad():
         for _ in range(args.repeat):
+            synchronize(device)
             t0, c0 = time.perf_counter(), time.process_time()
             # compute_bounds, or the fused chain where its precondition holds
             lb, ub, _, _ = bound_composition(module, lo, hi, args.method, **options)
+            synchronize(device)
             times.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
     batch = lo[0].shape[0]
+    peak = (
+        torch.cuda.max_memory_allocated(device) / 2**20
+        if device.type == "cuda"
+        else _peak_rss_mb() - base
+    )
     print(
         json.dumps(
             {
                 "ms_per_sample": min(times) / batch * 1e3,
                 "cpu_ms_per_sample": min(cpu) / batch * 1e3,
                 "seconds": min(times),
-                "peak_mb": _peak_rss_mb() - base,
+                "peak_mb": peak,
                 "mean_width": float((ub - lb).mean()),
             }
         )
@@ -224,7 +235,9 @@ def _lirpa_compare(args: argparse.Namespace) -> None:
         return
     from spvt_rl.bounds import compute_bounds
     from spvt_rl.models.closed_loop import PerceptionController
+    from spvt_rl.runtime import resolve_device, synchronize
 
+    device = resolve_device(args.device)
     if args.threads:
         torch.set_num_threads(args.threads)
     reference_dir = Path(args.reference_dir)
@@ -235,30 +248,33 @@ def _lirpa_compare(args: argparse.Namespace) -> None:
     dtype = getattr(torch, args.lirpa_dtype)
     torch.set_default_dtype(dtype)  # auto_LiRPA builds some internal tensors in the default dtype
     g, c = task.pretrained_generator().eval(), task.pretrained_anchor().eval()
-    module = PerceptionController(g, c).to(dtype).eval()
+    module = PerceptionController(g, c).to(device=device, dtype=dtype).eval()
     n = args.lirpa_batch
     zb = float(task.latent_bound)
-    z_lo = torch.full((n, task.latent_dim), -zb, dtype=dtype)
+    z_lo = torch.full((n, task.latent_dim), -zb, dtype=dtype, device=device)
     z_hi = -z_lo
 
     def best(fn, *a, **kw):
         """fn's result and its best time over `--repeat` calls, in ms per box."""
         out, times = None, []
         for _ in range(args.repeat):
+            synchronize(device)
             t0 = time.perf_counter()
             out = fn(*a, **kw)
+            synchronize(device)
             times.append(time.perf_counter() - t0)
         return out, min(times) / n * 1e3
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average "
-          f"{os.getloadavg()[0]:.2f} at start; batch {n}, {args.lirpa_dtype}, z in [-{zb}, {zb}]^"
+          f"{os.getloadavg()[0]:.2f} at start; {device}, batch {n}, {args.lirpa_dtype}, "
+          f"z in [-{zb}, {zb}]^"
           f"{task.latent_dim}")  # fmt: skip
     rows = []
     for step, (lo, hi) in boxes.items():
-        c_lo, c_hi = task.condition_bounds(lo.to(dtype), hi.to(dtype))
+        c_lo, c_hi = task.condition_bounds(lo.to(device, dtype), hi.to(device, dtype))
         x_lo, x_hi = torch.cat([z_lo, c_lo], 1), torch.cat([z_hi, c_hi], 1)
-        joint = _joint_input(module, task.latent_dim, x_lo.shape[1], dtype)
-        bounded = BoundedModule(joint, (x_lo,), device="cpu", verbose=0)
+        joint = _joint_input(module, task.latent_dim, x_lo.shape[1], dtype).to(device)
+        bounded = BoundedModule(joint, (x_lo,), device=str(device), verbose=0)
         x = (BoundedTensor((x_lo + x_hi) / 2, PerturbationLpNorm(x_L=x_lo, x_U=x_hi)),)
         with torch.no_grad():
             (l_crown, u_crown), t_lirpa = best(bounded.compute_bounds, x=x, method="CROWN")
@@ -318,6 +334,7 @@ def main() -> None:
                         help="compare with auto_LiRPA on point and reach-sized CARLA boxes")  # fmt: skip
     parser.add_argument("--lirpa-batch", type=int, default=500)
     parser.add_argument("--lirpa-dtype", default="float64", choices=["float32", "float64"])
+    parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N | auto")
     args = parser.parse_args()
     if args.vs_auto_lirpa:
         _lirpa_compare(args)
@@ -331,7 +348,7 @@ def main() -> None:
     import torch
 
     print(f"torch {torch.__version__}, {args.threads or torch.get_num_threads()} threads, "
-          f"load average {os.getloadavg()[0]:.2f} at start")  # fmt: skip
+          f"device {args.device}, load average {os.getloadavg()[0]:.2f} at start")  # fmt: skip
     rows = []
     for case in args.cases:
         if case == "carla" and not (Path(args.reference_dir) / "mlp_generator.pth").is_file():
@@ -347,7 +364,8 @@ def main() -> None:
                    "--reference-dir", args.reference_dir, "--carla-batch", str(args.carla_batch),
                    "--drone-batch", str(args.drone_batch), "--repeat", str(args.repeat),
                    "--additive-batch", str(args.additive_batch),
-                   "--threads", str(args.threads), "--options", json.dumps(options)]  # fmt: skip
+                   "--threads", str(args.threads), "--options", json.dumps(options),
+                   "--device", args.device]  # fmt: skip
             print(f"  running {case} / {method} (batch {batch}, options {options}) ...", flush=True)
             try:
                 done = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)

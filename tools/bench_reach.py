@@ -37,10 +37,11 @@ from spvt_rl.verify import spv
 args = json.loads(sys.argv[2])
 torch.set_num_threads(args["threads"])
 task = make_task(compose_with({"task": args["task"]}, {}).task)
-g = load_module(args["generator"]).double().eval()
-c = load_module(args["controller"]).double().eval()
+device = torch.device(args["device"])
+g = load_module(args["generator"]).to(device, torch.float64).eval()
+c = load_module(args["controller"]).to(device, torch.float64).eval()
 states = task.sample_initial_states(args["n"], torch.Generator().manual_seed(args["seed"]))
-states = states.double()
+states = states.to(device, torch.float64)
 kw = dict(chunk_size=args["chunk_size"], progress=False, bound_options=args["bound_options"])
 t0 = time.perf_counter()
 if args["workers"] > 1:
@@ -48,6 +49,8 @@ if args["workers"] > 1:
         steps = spv.verify_controller(g, c, task, states, args["k"], "crown", pool=pool, **kw)
 else:
     steps = spv.verify_controller(g, c, task, states, args["k"], "crown", **kw)
+if device.type == "cuda":
+    torch.cuda.synchronize(device)
 seconds = time.perf_counter() - t0
 # boxes bounded: a state is propagated at step k while it was verified for k steps
 bounded = int(sum(min(int(s) + 1, args["k"]) for s in steps if s >= 0))
@@ -86,6 +89,7 @@ def main() -> None:
     parser.add_argument("--ref", default="HEAD~1", help="git ref to compare against")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--row-precision", default="float32", choices=("float32", "same"))
+    parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N (both trees)")
     opts = parser.parse_args()
     args = {
         "task": opts.task,
@@ -96,6 +100,7 @@ def main() -> None:
         "chunk_size": opts.chunk_size,
         "threads": opts.threads,
         "seed": opts.seed,
+        "device": opts.device,
         "bound_options": {"row_precision": opts.row_precision},
     }
     with tempfile.TemporaryDirectory(prefix="bench_reach_") as tmp:
@@ -121,7 +126,8 @@ def main() -> None:
             )
     print(
         f"{opts.task}: {Path(opts.controller).name} on {Path(opts.generator).name}, N={opts.n}, "
-        f"K={opts.k}, {opts.threads} torch threads, row precision {opts.row_precision}"
+        f"K={opts.k}, {opts.threads} torch threads, row precision {opts.row_precision}, "
+        f"device {opts.device}"
     )
     print("| run | wall s | ms per state-step | speed-up | verified steps equal to ref |")
     print("| --- | ---: | ---: | ---: | --- |")

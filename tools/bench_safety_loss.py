@@ -26,6 +26,7 @@ from spvt_rl.artifacts.models import load_generator_file, load_models
 from spvt_rl.config import compose_with, to_container
 from spvt_rl.models.checkpoint import load_module
 from spvt_rl.objectives import SafetyLoss
+from spvt_rl.runtime import resolve_device, synchronize
 from spvt_rl.tasks import make_task
 
 
@@ -41,6 +42,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N | auto")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -52,24 +54,29 @@ def main() -> None:
         controller = load_module(args.controller)
     else:
         generator, controller = load_models(cfg, task)
-    controller = controller.float().eval()
+    device = resolve_device(args.device)
+    controller = controller.to(device=device, dtype=torch.float32).eval()
+    generator = generator.to(device=device, dtype=torch.float32).eval()
     loss = SafetyLoss(
-        generator.float().eval(), controller, task, horizon=args.k, bounds=args.bounds,
+        generator, controller, task, horizon=args.k, bounds=args.bounds,
         bound_options=to_container(cfg.loss.bound_options),  # as the trainers pass them
     )  # fmt: skip
     states = task.sample_initial_states(args.batch, torch.Generator().manual_seed(args.seed))
-    td = TensorDict({"state": states.float()}, batch_size=[args.batch])
+    td = TensorDict({"state": states.float()}, batch_size=[args.batch], device=device)
     times = []
     for _ in range(args.repeat + 1):  # the first run warms up (traces the bound graph)
         controller.zero_grad(set_to_none=True)
+        synchronize(device)
         t0 = time.perf_counter()
         loss(td.clone())["loss_safety"].backward()
+        synchronize(device)
         times.append(time.perf_counter() - t0)
     best = min(times[1:])
     per = 1e3 * best / (args.batch * args.k)
     print(
         f"{args.task}: SafetyLoss({args.bounds}) forward + backward, batch {args.batch}, "
-        f"K={args.k}, {torch.get_num_threads()} threads: best {best:.2f} s of {args.repeat}, "
+        f"K={args.k}, {device}, {torch.get_num_threads()} threads: best {best:.2f} s of "
+        f"{args.repeat}, "
         f"{per:.2f} ms per state and step (target on carla_ref at K=10: <= 2 ms)"
     )
 

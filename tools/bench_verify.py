@@ -36,12 +36,16 @@ def main() -> None:
     parser.add_argument("--no-falsify", action="store_true")
     parser.add_argument("--out", default=None, help="folder for the result files (default: temp)")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
+    parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N | auto (config key)")
     parser.add_argument("overrides", nargs="*", help="extra Hydra overrides of other keys")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     out_root = Path(args.out or tempfile.mkdtemp(prefix="bench_verify_"))
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; results in {out_root}")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}; "
+        f"results in {out_root}"
+    )
     rows = []
     for method in args.methods:
         values = {
@@ -50,6 +54,7 @@ def main() -> None:
             "verify.k_max": args.k,
             "verify.delta": args.delta,
             "verify.falsify.enabled": not args.no_falsify,
+            "device": args.device,
         }
         cfg = compose_with({"task": "carla_ref", "bounds": method}, values, args.overrides)
         t0, c0 = time.perf_counter(), time.process_time()
