@@ -11,6 +11,7 @@ and are evaluated on generator images (they have no true camera).
 from __future__ import annotations
 
 import csv
+import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -33,6 +34,8 @@ from spvt_rl.workflows.evaluate import run_evaluation
 from spvt_rl.workflows.train import CONTROLLER_FILE, run_training
 from spvt_rl.workflows.verify import run_verify
 
+log = logging.getLogger(__name__)
+
 TIMINGS_FILE = "timings.csv"
 SPV_STATES_FILE = "spv_states.pt"
 
@@ -47,11 +50,11 @@ class _Clock:
     def __call__(self, name: str, body: Callable[[Path], Any]) -> Any:
         stage_dir = self.out_dir / name
         stage_dir.mkdir(parents=True, exist_ok=True)
-        print(f"[spvt-rl] pipeline: stage {name}")
+        log.info(f"pipeline: stage {name}")
         t0 = time.perf_counter()
         result = body(stage_dir)
         self.seconds[name] = time.perf_counter() - t0
-        print(f"[spvt-rl] pipeline: stage {name} took {self.seconds[name]:.1f} s")
+        log.info(f"pipeline: stage {name} took {self.seconds[name]:.1f} s")
         return result
 
 
@@ -105,7 +108,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
             writer.writerow([name, f"{seconds:.1f}"])
         writer.writerow(["total", f"{total:.1f}"])
     report = write_report(out_dir, cfg, task, clock.seconds, total, spv_source, obs)
-    print(f"[spvt-rl] pipeline: {total:.1f} s; report {report}")
+    log.info(f"pipeline: {total:.1f} s; report {report}")
     return {"seconds": clock.seconds, "total_seconds": total, "report": str(report)}
 
 

@@ -69,10 +69,9 @@ class Stage:
     def build(self, builder: Callable[[Path], None], *, force: bool = False) -> Path:
         """Return the artifact folder, running `builder(tmp_dir)` first when it is missing."""
         if self.is_complete() and not force:
-            log.info("stage %s: reusing cached %s", self.name, self.path)
-            print(f"[spvt-rl] {self.name}: reusing cached artifact {self.path}")
+            log.info(f"{self.name}: reusing cached artifact {self.path}")
             return self.path
-        print(f"[spvt-rl] {self.name}: building artifact {self.path}")
+        log.info(f"{self.name}: building artifact {self.path}")
         tmp = self.path.with_name(f"{self.path.name}.tmp-{os.getpid()}")
         if tmp.exists():
             shutil.rmtree(tmp)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -31,6 +32,13 @@ def carla_reference_dir() -> Path:
     if path is None:
         pytest.skip("authors' CARLA reference models not found (../shared/reference/spvt_carla)")
     return path
+
+
+@pytest.fixture
+def spvt_log(caplog: pytest.LogCaptureFixture) -> pytest.LogCaptureFixture:
+    """The INFO messages of spvt_rl's loggers (what a command shows on its console)."""
+    caplog.set_level(logging.INFO, logger="spvt_rl")
+    return caplog
 
 
 @pytest.fixture

@@ -21,7 +21,7 @@ def _cfg(home, *overrides: str):
     return compose(["preset=smoke", f"home={home}", *overrides])
 
 
-def test_lane_generator_stage_builds_once_and_is_reused(home, tmp_path, monkeypatch, capsys):
+def test_lane_generator_stage_builds_once_and_is_reused(home, tmp_path, monkeypatch, spvt_log):
     cfg = _cfg(home, "task=lane")
     path = fit_generator.run(cfg, tmp_path / "run1")
     for name in (fg.GENERATOR_FILE, fg.ENCODER_FILE, fg.HELDOUT_FILE, fg.PREVIEW_FILE):
@@ -36,7 +36,7 @@ def test_lane_generator_stage_builds_once_and_is_reused(home, tmp_path, monkeypa
 
     monkeypatch.setattr(fg, "_build_generator", no_training)
     assert fit_generator.run(cfg, tmp_path / "run2") == path
-    assert "reusing" in capsys.readouterr().out
+    assert "reusing" in spvt_log.text
 
     g = fg.ensure_generator(cfg)
     assert isinstance(g, AdditiveLatentGenerator) and not g.training  # the default
@@ -60,12 +60,12 @@ def test_drone_gets_the_cnn_generator(home, tmp_path):
     assert g(torch.zeros(2, 10), torch.zeros(2, 7)).shape == (2, 1, 64, 64)
 
 
-def test_minicity_fine_tunes_the_lane_generator(home, tmp_path, capsys):
+def test_minicity_fine_tunes_the_lane_generator(home, tmp_path, spvt_log):
     lane = fg.generator_artifact(_cfg(home, "task=lane"))  # built by the first test
-    capsys.readouterr()
+    spvt_log.clear()
     cfg = _cfg(home, "task=minicity", "data.n=40")
     path = fit_generator.run(cfg, tmp_path)
-    out = capsys.readouterr().out
+    out = spvt_log.text
     assert "fine-tuning from lane" in out
     metrics = json.loads((path / fg.METRICS_FILE).read_text())
     assert metrics["finetuned_from"] == "lane"
@@ -73,10 +73,10 @@ def test_minicity_fine_tunes_the_lane_generator(home, tmp_path, capsys):
     assert lane != path
 
 
-def test_tasks_that_ship_models_are_not_trained(tmp_path, carla_reference_dir, capsys):
+def test_tasks_that_ship_models_are_not_trained(tmp_path, carla_reference_dir, spvt_log):
     cfg = compose(["task=carla_ref", f"task.reference_dir={carla_reference_dir}"])
     fit_generator.run(cfg, tmp_path)
     assert pretrain.run(cfg, tmp_path) is None
-    assert capsys.readouterr().out.count("ships its own") == 2
+    assert spvt_log.text.count("ships its own") == 2
     assert isinstance(fg.ensure_generator(cfg), MLPGenerator)
     assert ensure_anchor(cfg)(torch.zeros(2, 1, 8, 16)).shape == (2, 1)

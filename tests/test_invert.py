@@ -16,7 +16,7 @@ from spvt_rl.tasks import make_task
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-def test_invert_writes_epsilon_that_the_verifier_reads(home, tmp_path, capsys):
+def test_invert_writes_epsilon_that_the_verifier_reads(home, tmp_path, spvt_log):
     cfg = compose(["task=lane", "preset=smoke", f"home={home}"])
     (summary,) = invert.run(cfg, tmp_path)
     artifact = generator_artifact(cfg)
@@ -32,9 +32,9 @@ def test_invert_writes_epsilon_that_the_verifier_reads(home, tmp_path, capsys):
     assert eps == pytest.approx(stored["epsilon_linf"])
     assert inv.epsilon_for_generator(cfg) == pytest.approx(eps)
 
-    capsys.readouterr()
+    spvt_log.clear()
     invert.run(cfg, tmp_path / "again")  # same settings: the stored summary is reused
-    assert "reusing" in capsys.readouterr().out
+    assert "reusing" in spvt_log.text
 
 
 def test_latent_dimension_sweep(home, tmp_path):

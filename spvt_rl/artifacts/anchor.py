@@ -17,6 +17,7 @@ and how many stayed safe (in lane / airborne) the whole episode. Tasks that ship
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import time
 from pathlib import Path
@@ -50,6 +51,8 @@ from spvt_rl.tasks.env import make_task_env
 from spvt_rl.tasks.rollout import closed_loop_rollout
 from spvt_rl.trainers.imitation import ImitationSettings, ImitationTrainer
 from spvt_rl.trainers.ppo_anchor import PPOSettings, train_ppo_anchor
+
+log = logging.getLogger(__name__)
 
 ANCHOR_FILE = "anchor.pt"
 HISTORY_FILE = "history.csv"
@@ -200,7 +203,7 @@ def _train_imitation(cfg, task, controller, rng, logger, resume, device):
                 f"cannot fine-tune {task.name}'s anchor from {cfg.pretrain.finetune_from}'s "
                 f"({src_dir}): the controller architectures differ: {err}"
             ) from err
-        print(f"[spvt-rl] anchor: fine-tuning from {cfg.pretrain.finetune_from} ({src_dir})")
+        log.info(f"anchor: fine-tuning from {cfg.pretrain.finetune_from} ({src_dir})")
     n = images.shape[0]
     perm = torch.randperm(n, generator=make_generator(int(cfg.seed) + 3))
     n_val = round(settings.val_fraction * n)
@@ -241,7 +244,7 @@ def _latent_projection(cfg: DictConfig, controller: nn.Module) -> LatentProjecti
         return None
     projection = LatentProjection(ensure_generator(cfg))
     projection.project_(controller)
-    print("[spvt-rl] anchor: first layer kept orthogonal to the generator's latent directions")
+    log.info("anchor: first layer kept orthogonal to the generator's latent directions")
     return projection
 
 
@@ -262,7 +265,7 @@ def _latent_width_penalty(cfg: DictConfig, task: Task) -> LatentWidthPenalty | N
     if weight == 0:
         return None
     penalty = LatentWidthPenalty(ensure_generator(cfg), task.latent_bound, weight)
-    print(f"[spvt-rl] anchor: imitation + {weight:g} x the first layer's latent width")
+    log.info(f"anchor: imitation + {weight:g} x the first layer's latent width")
     return penalty
 
 
@@ -342,15 +345,15 @@ def publish_anchor(cfg: DictConfig, out_dir: Path) -> Path | None:
     out_dir.mkdir(parents=True, exist_ok=True)
     task = make_task(cfg.task)
     if task.pretrained_anchor() is not None:
-        print(f"[spvt-rl] anchor: task {task.name} ships its own anchor; nothing to train")
+        log.info(f"anchor: task {task.name} ships its own anchor; nothing to train")
         return None
     t0 = time.perf_counter()
     path = anchor_artifact(cfg, log_dir=out_dir)
     files = (ROLLOUT_FILE, ROLLOUT_MD, EPISODES_FILE, HISTORY_FILE, "info.json")
     copy_into_run(path, out_dir, files, cfg)
     summary = json.loads((path / ROLLOUT_FILE).read_text())
-    print(
-        f"[spvt-rl] anchor {task.name}: mean episode reward {summary['mean_reward']:.2f} over "
+    log.info(
+        f"anchor {task.name}: mean episode reward {summary['mean_reward']:.2f} over "
         f"{summary['episodes']} true-camera episodes, stayed safe in {summary['stayed_safe']}/"
         f"{summary['episodes']} ({time.perf_counter() - t0:.1f} s) -> {path}"
     )

@@ -13,6 +13,7 @@ writes `mse_vs_latent_dim.csv/png`, the paper's Assumption-1 figure.
 from __future__ import annotations
 
 import json
+import logging
 import time
 from pathlib import Path
 from typing import Any
@@ -38,6 +39,8 @@ from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.inversion import invert_latents
 
+log = logging.getLogger(__name__)
+
 _SETTING_KEYS = ("restarts", "steps", "lr", "encoder_init", "max_images")
 
 
@@ -61,7 +64,7 @@ def assess_generator(
     if target.is_file() and not force:
         cached = json.loads(target.read_text())
         if cached.get("settings") == settings:
-            print(f"[spvt-rl] invert: reusing {target}")
+            log.info(f"invert: reusing {target}")
             return cached, None
 
     device = resolve_device(cfg.device)
@@ -171,8 +174,8 @@ def publish_assumption1(cfg: DictConfig, out_dir: Path) -> list[dict[str, Any]]:
         (out_dir / f"{name}.json").write_text(json.dumps(summary, indent=2) + "\n")
         if per_image is not None:
             write_per_image(out_dir / f"{name}_per_image.csv", per_image)
-        print(
-            f"[spvt-rl] invert {task.name} latent_dim={dim}: MSE mean {summary['mse_mean']:.5f} "
+        log.info(
+            f"invert {task.name} latent_dim={dim}: MSE mean {summary['mse_mean']:.5f} "
             f"max {summary['mse_max']:.5f}; L-inf residual q95 {summary['linf_q95']:.3f} "
             f"max (epsilon) {summary['epsilon_linf']:.3f} ({time.perf_counter() - t0:.1f} s)"
         )

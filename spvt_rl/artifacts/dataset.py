@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import logging
 import shutil
 import time
 from pathlib import Path
@@ -11,6 +12,8 @@ from omegaconf import DictConfig
 
 from spvt_rl.data.dataset import PREVIEW_FILE, dataset_stage, ensure_dataset
 from spvt_rl.reports.dataset import write_collect_report
+
+log = logging.getLogger(__name__)
 
 
 def publish_dataset(cfg: DictConfig, out_dir: Path) -> Path:
@@ -25,5 +28,5 @@ def publish_dataset(cfg: DictConfig, out_dir: Path) -> Path:
     if (data.path / PREVIEW_FILE).is_file():
         shutil.copyfile(data.path / PREVIEW_FILE, out_dir / PREVIEW_FILE)
     write_collect_report(out_dir, data, seconds, cached)
-    print(f"[spvt-rl] collect: {len(data)} {data.task_name} images in {data.path}")
+    log.info(f"collect: {len(data)} {data.task_name} images in {data.path}")
     return data.path

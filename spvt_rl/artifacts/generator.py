@@ -17,6 +17,7 @@ Tasks that ship a generator (`task.pretrained_generator()`, e.g. carla_ref) retu
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import time
 from collections.abc import Mapping
@@ -42,6 +43,8 @@ from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.diffusion import DiffusionSettings, fit_diffusion, heldout_sample_metrics
 from spvt_rl.trainers.gan import CGANTrainer, GANSettings, heldout_metrics
+
+log = logging.getLogger(__name__)
 
 GENERATOR_FILE = "generator.pt"
 ENCODER_FILE = "encoder.pt"
@@ -270,7 +273,7 @@ def _build_generator(
         generator = load_module(src_dir / GENERATOR_FILE, eval_mode=False)
         encoder = load_module(src_dir / ENCODER_FILE, eval_mode=False)
         discriminator = load_module(src_dir / DISCRIMINATOR_FILE, eval_mode=False)
-        print(f"[spvt-rl] generator: fine-tuning from {cfg.gan.finetune_from} ({src_dir})")
+        log.info(f"generator: fine-tuning from {cfg.gan.finetune_from} ({src_dir})")
     else:
         scale = condition_scale_for(conditions[tr])
         arch = generator_arch(cfg, task, dim, scale)
@@ -438,7 +441,7 @@ def publish_generator(cfg: DictConfig, out_dir: Path) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     task = make_task(cfg.task)
     if task.pretrained_generator() is not None:
-        print(f"[spvt-rl] generator: task {task.name} ships its own generator; nothing to train")
+        log.info(f"generator: task {task.name} ships its own generator; nothing to train")
         return out_dir
     t0 = time.perf_counter()
     path = generator_artifact(cfg, log_dir=out_dir)
@@ -455,7 +458,5 @@ def publish_generator(cfg: DictConfig, out_dir: Path) -> Path:
             f"held-out recon MSE {metrics['recon_mse']:.5f}, best-of-{int(metrics['k'])} MSE "
             f"{metrics['best_of_k_mse']:.5f}, mean-image baseline {metrics['mean_image_mse']:.5f}"
         )
-    print(
-        f"[spvt-rl] generator {task.name}: {summary} ({time.perf_counter() - t0:.1f} s) -> {path}"
-    )
+    log.info(f"generator {task.name}: {summary} ({time.perf_counter() - t0:.1f} s) -> {path}")
     return path

@@ -8,6 +8,7 @@ artifact folder.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import re
 from collections.abc import Sequence
@@ -24,6 +25,8 @@ from spvt_rl.config import to_container
 from spvt_rl.models.checkpoint import load_checkpoint, load_module, load_state_into, save_checkpoint
 from spvt_rl.tasks.base import Task
 from spvt_rl.verify.reach import check_controller_output, check_model_shapes
+
+log = logging.getLogger(__name__)
 
 ANCHOR = "anchor"
 
@@ -191,7 +194,7 @@ def load_initial_controller(controller: nn.Module, path: Path) -> None:
     payload = load_checkpoint(path, "train.init controller checkpoint")
     state = payload.get("state_dict", payload)
     load_state_into(controller, state, path, f"{type(controller).__name__} (the anchor's)")
-    print(f"[spvt-rl] train: starting from {path} instead of the anchor")
+    log.info(f"train: starting from {path} instead of the anchor")
 
 
 def save_controller(

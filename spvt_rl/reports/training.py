@@ -3,6 +3,7 @@ and the console lines."""
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -13,6 +14,8 @@ import numpy as np
 from spvt_rl import atomic
 from spvt_rl.verify import stats
 from spvt_rl.verify.report import TABLE_KS, table_ks, vacuity_fields
+
+log = logging.getLogger(__name__)
 
 
 def spv_fields(curves: Mapping[str, Any], k_max: int, delta: float) -> dict[str, dict[str, Any]]:
@@ -55,8 +58,8 @@ def print_results(results: Mapping[str, Any]) -> None:
             f"K={k}: {r[f'hoeffding_lb_K{k}']:.3f}" for k in TABLE_KS if f"hoeffding_lb_K{k}" in r
         )
         mse = r.get("imitation_mse")
-        print(
-            f"[spvt-rl]   {name}: Hoeffding LB {lbs or 'n/a'}; imitation MSE "
+        log.info(
+            f" {name}: Hoeffding LB {lbs or 'n/a'}; imitation MSE "
             f"{'n/a' if mse is None or math.isnan(mse) else f'{mse:.3e}'}; "
             f"reward {r['mean_episode_reward']:.2f}"
         )

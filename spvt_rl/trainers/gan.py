@@ -314,7 +314,7 @@ class CGANTrainer:
         ckpt = Path(checkpoint_path) if checkpoint_path is not None else None
         if ckpt is not None and ckpt.is_file():
             self.load_state_dict(torch.load(ckpt, map_location="cpu", weights_only=True))
-            print(f"[spvt-rl] generator: resuming GAN training at epoch {self.epoch} from {ckpt}")
+            log.info(f"generator: resuming GAN training at epoch {self.epoch} from {ckpt}")
         bar = tqdm(
             total=epochs,
             initial=self.epoch,

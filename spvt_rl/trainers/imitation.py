@@ -7,6 +7,7 @@ task's `expert_output(s)` in [-1, 1], the same normalised action the controller 
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
@@ -19,6 +20,8 @@ from torch import Tensor, nn
 from tqdm.auto import tqdm
 
 from spvt_rl import atomic
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -127,7 +130,7 @@ class ImitationTrainer:
         ckpt = Path(checkpoint_path) if checkpoint_path is not None else None
         if ckpt is not None and ckpt.is_file():
             self.load_state_dict(torch.load(ckpt, map_location="cpu", weights_only=True))
-            print(f"[spvt-rl] anchor: resuming imitation at epoch {self.epoch} from {ckpt}")
+            log.info(f"anchor: resuming imitation at epoch {self.epoch} from {ckpt}")
         n = images.shape[0]
         # BatchNorm needs at least two samples per batch: drop a trailing singleton batch.
         n_batches = max(1, math.ceil(n / s.batch_size))

@@ -9,6 +9,7 @@ log-probabilities). The trained controller's deterministic output is the policy'
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
@@ -22,6 +23,8 @@ from tqdm.auto import tqdm
 
 from spvt_rl import atomic
 from spvt_rl.trainers.ppo_common import make_collector, make_ppo_modules, ppo_update
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -102,7 +105,7 @@ def train_ppo_anchor(
         optimizer.load_state_dict(state["optimizer"])
         frames, history = int(state["frames"]), list(state["history"])
         rng.set_state(state["rng"])
-        print(f"[spvt-rl] anchor: resuming PPO at {frames} frames from {ckpt}")
+        log.info(f"anchor: resuming PPO at {frames} frames from {ckpt}")
     remaining = s.total_frames - frames
     if remaining < s.frames_per_batch:
         controller.eval()

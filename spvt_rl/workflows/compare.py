@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -34,6 +35,8 @@ from spvt_rl.verify.states import split_initial_states
 from spvt_rl.workflows.evaluate import run_evaluation
 from spvt_rl.workflows.train import CONTROLLER_FILE, run_training
 from spvt_rl.workflows.verify import run_verify
+
+log = logging.getLogger(__name__)
 
 SPV_STATES_FILE = "spv_states.pt"
 CURVE_FILE = "spv_curve.csv"
@@ -75,13 +78,13 @@ def run_compare(
     specs, failures, own_generator = [ANCHOR], {}, {}
     for name, method in methods.items():
         t0 = time.perf_counter()
-        print(f"[spvt-rl] compare: training {name} ({' '.join(method) or 'defaults'})")
+        log.info(f"compare: training {name} ({' '.join(method) or 'defaults'})")
         mcfg = method_config(cfg, overrides, method)
         try:
             run_training(mcfg, out_dir / "train" / name)
         except TrainingInfeasible as err:
             failures[name] = str(err)
-            print(f"[spvt-rl] compare: {name} failed: {err}")
+            log.info(f"compare: {name} failed: {err}")
         else:
             spec = f"{name}:{out_dir / 'train' / name / CONTROLLER_FILE}"
             if to_container(mcfg.generator) != to_container(cfg.generator):
@@ -124,5 +127,5 @@ def run_compare(
     }  # fmt: skip
     report = write_comparison(out_dir, rows, table_ks, meta)
     aggregate = aggregate_seeds(sweep_dir, table_ks, task.name) if sweep_dir else None
-    print(f"[spvt-rl] compare: {sum(seconds.values()):.1f} s; report {report}")
+    log.info(f"compare: {sum(seconds.values()):.1f} s; report {report}")
     return {"rows": rows, "report": str(report), "aggregate": aggregate, "seconds": seconds}

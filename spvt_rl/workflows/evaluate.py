@@ -3,6 +3,7 @@ evaluation files (`spvt_rl.reports.evaluation`)."""
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -15,6 +16,8 @@ from spvt_rl.reports.evaluation import write_evaluation
 from spvt_rl.runtime import resolve_device
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.rollout import evaluate_controllers
+
+log = logging.getLogger(__name__)
 
 
 def controller_specs(cfg: DictConfig) -> Sequence[str]:
@@ -58,9 +61,9 @@ def run_evaluation(cfg: DictConfig, out_dir: Path) -> dict[str, dict[str, float]
     }
     summary = write_evaluation(out_dir, task, results, meta, int(ev.examples))
     for name, row in summary.items():
-        print(
-            f"[spvt-rl] evaluate {name}: mean return {row['mean_return']:.2f} "
+        log.info(
+            f"evaluate {name}: mean return {row['mean_return']:.2f} "
             f"(std {row['std_return']:.2f}), violations {row['violations']}/{row['episodes']}"
         )
-    print(f"[spvt-rl] evaluation written to {out_dir}")
+    log.info(f"evaluation written to {out_dir}")
     return summary

@@ -21,6 +21,7 @@ the stopped run on the same held-out states.
 from __future__ import annotations
 
 import json
+import logging
 import shlex
 import time
 from pathlib import Path
@@ -48,6 +49,8 @@ from spvt_rl.trainers.checks import generator_reward, imitation_error
 from spvt_rl.trainers.factory import build_trainer
 from spvt_rl.verify.spv import reach_options, run_spv
 from spvt_rl.verify.states import split_initial_states
+
+log = logging.getLogger(__name__)
 
 CONTROLLER_FILE = "controller.pt"
 STOPPED_CONTROLLER_FILE = "controller_at_stop.pt"
@@ -109,9 +112,9 @@ def run_training(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     resume = resolve_resume(cfg, ckpt)
     if resume is not None:
         if trainer.resume_from(resume):
-            print(f"[spvt-rl] train: resuming {resume} at epoch {trainer.epoch}")
+            log.info(f"train: resuming {resume} at epoch {trainer.epoch}")
         else:
-            print(f"[spvt-rl] train: no checkpoint at {resume}; starting from the anchor")
+            log.info(f"train: no checkpoint at {resume}; starting from the anchor")
     t_train = time.perf_counter()
     controller = trainer.fit(stop_after=cfg.train.get("stop_after"))
     train_seconds = time.perf_counter() - t_train
@@ -123,8 +126,8 @@ def run_training(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
             override_arg("verify.initial_states", str(out_dir / SPV_STATES_FILE)),
             override_arg("verify.controllers", ["anchor", f"{trained_name(cfg)}:{path}"]),
         ]
-        print(
-            f"[spvt-rl] train: stopped at epoch {trainer.epoch}; resume with train.resume=true, "
+        log.info(
+            f"train: stopped at epoch {trainer.epoch}; resume with train.resume=true, "
             f"or verify this controller on the run's SPV states: python -m spvt_rl.verify "
             + shlex.join(verify_args)
         )

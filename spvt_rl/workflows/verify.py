@@ -8,6 +8,7 @@ Loads the generator, the anchor (when asked for) and the named controllers
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -22,6 +23,8 @@ from spvt_rl.tasks import make_task
 from spvt_rl.verify.report import ControllerSPV
 from spvt_rl.verify.spv import reach_options, result_line, run_spv
 from spvt_rl.verify.states import verification_states
+
+log = logging.getLogger(__name__)
 
 
 def run_verify(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
@@ -86,7 +89,7 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
         summary.read_text() + f"\nTotal wall time of the command: {total:.1f} s "
         f"(process CPU time {time.process_time() - c_start:.1f} s; the machine may be shared)\n",
     )
-    print(f"[spvt-rl] verify: wrote {out_dir} in {total:.1f} s")
+    log.info(f"verify: wrote {out_dir} in {total:.1f} s")
     for name, r in results.items():
-        print(f"[spvt-rl]   {name}: {result_line(r, K)}")
+        log.info(f" {name}: {result_line(r, K)}")
     return results

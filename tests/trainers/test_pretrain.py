@@ -20,7 +20,7 @@ from spvt_rl.tasks.rollout import closed_loop_rollout
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-def test_lane_anchor_is_built_once_with_a_rollout_summary(home, tmp_path, monkeypatch, capsys):
+def test_lane_anchor_is_built_once_with_a_rollout_summary(home, tmp_path, monkeypatch, spvt_log):
     cfg = compose(["task=lane", "preset=smoke", f"home={home}"])
     path = pretrain.run(cfg, tmp_path / "run1")
     summary = json.loads((path / pre.ROLLOUT_FILE).read_text())
@@ -33,7 +33,7 @@ def test_lane_anchor_is_built_once_with_a_rollout_summary(home, tmp_path, monkey
 
     monkeypatch.setattr(pre, "_build_anchor", lambda *a, **k: pytest.fail("retrained"))
     assert pretrain.run(cfg, tmp_path / "run2") == path
-    assert "reusing" in capsys.readouterr().out
+    assert "reusing" in spvt_log.text
     anchor = pre.ensure_anchor(cfg)
     assert isinstance(anchor, MLPController) and not anchor.training
     assert anchor.artifact_dir == path

@@ -27,7 +27,7 @@ def _cfg(ref, *extra):
 
 @pytest.mark.reference
 def test_interrupted_then_resumed_run_matches_uninterrupted(
-    carla_reference_dir, tmp_path, monkeypatch, capsys
+    carla_reference_dir, tmp_path, monkeypatch, spvt_log
 ):
     monkeypatch.setenv("SPVT_HOME", str(tmp_path / "home-a"))
     run(_cfg(carla_reference_dir), tmp_path / "straight")
@@ -42,7 +42,7 @@ def test_interrupted_then_resumed_run_matches_uninterrupted(
     assert at_stop.keys() == trainer.keys()
     assert all(torch.equal(at_stop[k], trainer[k]) for k in at_stop)
     # the printed verify command runs as printed (small K here)
-    printed = capsys.readouterr().out.split("python -m spvt_rl.verify ")[1].splitlines()[0]
+    printed = spvt_log.text.split("python -m spvt_rl.verify ")[1].splitlines()[0]
     overrides = shlex.split(printed)
     assert f"task.reference_dir={carla_reference_dir}" in overrides
     verify_run(
