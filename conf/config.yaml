@@ -99,7 +99,9 @@ verify:
   n: 2000                  # i.i.d. initial states (paper: 2000)
   k_max: ${oc.select:task.verify.k_max,50}   # horizon K (carla_ref: 50)
   delta: 0.05              # confidence 1 - delta of the lower bounds
-  initial_states: null     # .pt tensor [N, state_dim] in the task's user units (else sampled)
+  initial_states: null     # .pt tensor [N, state_dim] in the task's user units | heldout: the
+                           # first n states training holds out of a finite pool (carla_ref;
+                           # train.spv_seed, train.holdout) | null: n seeded draws
   controllers: []          # [anchor, name=path, path]; empty: the task's anchor
   generator: null          # a generator checkpoint (fit_generator's generator.pt); null: the
                            # task's own or the cached fit_generator stage

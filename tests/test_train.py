@@ -14,8 +14,9 @@ import torch
 
 from spvt_rl.config import compose
 from spvt_rl.models.checkpoint import load_module
+from spvt_rl.tasks import make_task
 from spvt_rl.train import run
-from spvt_rl.verify.states import load_initial_states, split_initial_states
+from spvt_rl.verify.states import load_initial_states, split_initial_states, verification_states
 from tests.conftest import REPO_ROOT
 
 pytestmark = pytest.mark.reference
@@ -41,8 +42,6 @@ def test_train_command_writes_the_comparison(carla_reference_dir, spvt_home, tmp
                  "controller.pt", "results.json", "training.json", "spv_states.pt"):  # fmt: skip
         assert (out / name).is_file(), name
     # spv_states.pt (task units) reloads through verify.initial_states to the states SPV used
-    from spvt_rl.tasks import make_task
-
     cfg = _cfg(carla_reference_dir, "verify.n=16", "verify.k_max=5")
     task = make_task(cfg.task)
     spv = split_initial_states(cfg, task)[1]
@@ -68,8 +67,6 @@ def test_train_command_writes_the_comparison(carla_reference_dir, spvt_home, tmp
 
 
 def test_spv_states_are_held_out_of_the_training_pool(carla_reference_dir):
-    from spvt_rl.tasks import make_task
-
     cfg = _cfg(carla_reference_dir, "verify.n=500")
     task = make_task(cfg.task)
     draw, spv, _ = split_initial_states(cfg, task)
@@ -84,6 +81,17 @@ def test_spv_states_are_held_out_of_the_training_pool(carla_reference_dir):
     assert torch.equal(small, spv[:100])
     held = split_initial_states(_cfg(carla_reference_dir, "verify.n=2000"), task)[1]
     assert not {tuple(r) for r in held.tolist()} & {tuple(r) for r in train.tolist()}
+    # `verify.initial_states=heldout` re-checks a trained controller on exactly those states
+    again, text = verification_states(
+        _cfg(carla_reference_dir, "verify.n=500", "verify.initial_states=heldout"), task
+    )
+    assert torch.equal(again, spv) and "held out" in text
+
+
+def test_heldout_states_need_a_finite_pool():
+    cfg = compose(["task=lane", "verify.initial_states=heldout"])
+    with pytest.raises(ValueError, match="finite pool"):
+        verification_states(cfg, make_task(cfg.task))
 
 
 def _cli(args: list[str], env_home: Path, cwd: Path) -> subprocess.CompletedProcess:

@@ -118,9 +118,28 @@ def _rows_in(pool: Tensor, rows: Tensor) -> Tensor:
     return torch.tensor([tuple(r) in keys for r in pool.tolist()], dtype=torch.bool)
 
 
-def verification_states(vcfg: DictConfig, task: Task) -> tuple[Tensor, str]:
+#: `verify.initial_states` value: the states that training holds out of a finite pool
+HELDOUT = "heldout"
+
+
+def verification_states(cfg: DictConfig, task: Task) -> tuple[Tensor, str]:
     """(SI states [N, d], description) for `python -m spvt_rl.verify`: the file
-    `verify.initial_states` when set, else `verify.n` seeded draws (`verify.seed`)."""
+    `verify.initial_states`, or with `heldout` the first `verify.n` of the states SPVT
+    training holds out of the task's finite pool (`train.spv_seed`, `train.holdout`: what a
+    train run verifies, so that a shipped controller is re-checked on states it never saw),
+    else `verify.n` seeded draws (`verify.seed`)."""
+    vcfg = cfg.verify
+    if vcfg.get("initial_states") == HELDOUT:
+        if getattr(task, "reference_states", None) is None:
+            raise ValueError(
+                f"verify.initial_states=heldout needs a task whose initial states are a finite "
+                f"pool (carla_ref); task {task.name!r} draws them from a distribution: leave "
+                "verify.initial_states unset (fresh seeded draws) or pass a .pt file"
+            )
+        heldout = cfg.copy()
+        heldout.verify.initial_states = None
+        _, states, text = split_initial_states(heldout, task)
+        return states, text
     if vcfg.get("initial_states"):
         return load_initial_states(vcfg.initial_states, task), str(vcfg.initial_states)
     n = int(vcfg.n)

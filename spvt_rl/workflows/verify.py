@@ -48,7 +48,7 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
     generator, anchor = load_models(cfg, task, need_anchor=need_anchor)
     controllers = load_controllers(cfg, task, specs, anchor)
     image_eps = resolve_image_eps(vcfg.get("image_eps", 0.0), task, generator)
-    states, source = verification_states(vcfg, task)
+    states, source = verification_states(cfg, task)
 
     bounds_cfg = to_container(cfg.bounds) or {}
     method = bounds_cfg.pop("method", "crown")
