@@ -23,11 +23,28 @@ CASES = [("lane", 40, 12), ("taxi", 24, 60), ("minicity", 60, 30)]
 def test_the_shipped_pair_reverifies(task, n, k_max, tmp_path, spvt_home):
     models = RESULTS / task
     specs = f"[anchor:{models / 'anchor.pt'},spvt:{models / 'spvt.pt'}]"
+    overrides = [f"task={task}", f"verify.generator={models / 'generator.pt'}"]
+    _check_reverified(overrides, specs, n, k_max, tmp_path, spvt_home)
+
+
+@pytest.mark.reference
+def test_the_shipped_carla_controller_reverifies(carla_reference_dir, tmp_path, spvt_home):
+    """results/carla_ref/spvt.pt against the authors' anchor, on states its training held out
+    of the authors' pool (K = 12 to 16 is where the two differ)."""
+    specs = f"[anchor,spvt:{RESULTS / 'carla_ref' / 'spvt.pt'}]"
+    overrides = [
+        "task=carla_ref", f"task.reference_dir={carla_reference_dir}",
+        "verify.initial_states=heldout",
+    ]  # fmt: skip
+    _check_reverified(overrides, specs, 24, 16, tmp_path, spvt_home)
+
+
+def _check_reverified(overrides, specs, n, k_max, tmp_path, spvt_home) -> None:
     cfg = compose(
         [
-            f"task={task}", f"verify.generator={models / 'generator.pt'}",
-            f"verify.controllers={specs}", f"verify.n={n}", f"verify.k_max={k_max}",
-            "verify.progress=false", "verify.threads=1", "verify.workers=1",
+            *overrides, f"verify.controllers={specs}", f"verify.n={n}",
+            f"verify.k_max={k_max}", "verify.progress=false", "verify.threads=1",
+            "verify.workers=1",
         ]
     )  # fmt: skip
     results = run(cfg, tmp_path)
