@@ -7,6 +7,6 @@ max_batch: null          # samples per pass (null: automatic; 256 for MLP chains
 max_spec: null           # neurons per backward pass (null: chosen from memory_budget_mb)
 memory_budget_mb: 256    # target size of one coefficient tensor
 crown_max_neurons: ${oc.select:task.crown_max_neurons,null}  # task default (drone: 16); layers needing CROWN bounds for more neurons keep IBP (null: no cap)
-chain_strategy: auto     # MLP fast path: auto | variables | layers (same bounds, different cost)
+chain_strategy: auto     # MLP fast path: auto | variables | layers (same bounds up to rounding budgets, different cost)
 row_precision: float32   # float32: intermediate-bound products in float32 minus a worst-case
                          # rounding budget (sound, ~1.5x faster); same: the verify dtype

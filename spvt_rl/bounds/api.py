@@ -149,7 +149,9 @@ def compute_bounds(
             "variables" (in terms of the unstable neurons below; cheap when few are
             unstable), "layers" (layer by layer through the weights, then the variable form
             near the inputs; cheap when most are unstable) or "auto" (per sample group, the
-            cheaper of the two by a flop count). All three give the same bounds.
+            cheaper of the two by a flop count). All three give the same bounds in exact
+            arithmetic; their rounding budgets differ (with float32 rows by enough to change a
+            few marginal reach verdicts: 0.74 against 0.77 of lane's SPVT states at K = 20).
         row_precision: "same" (the boxes' dtype) or "float32": with float64 boxes, the fast
             path's intermediate-bound products run in float32 (about twice as fast on a CPU)
             and each such bound is lowered by a worst-case bound on its float32 rounding
