@@ -57,10 +57,10 @@ def test_rendered_dataset_contents(taxi_set):
     assert data.td["image"].dtype == torch.uint8  # stored compactly
 
 
-def test_dataset_stage_is_cached_and_keyed(taxi_set, capsys):
+def test_dataset_stage_is_cached_and_keyed(taxi_set, spvt_log):
     cfg, data = taxi_set
     again = ensure_dataset(cfg)
-    assert "reusing cached artifact" in capsys.readouterr().out
+    assert "reusing cached artifact" in spvt_log.text
     assert again.path == data.path and torch.equal(again.images(), data.images())
     home = cfg.home
     assert dataset_key(_cfg(home, "task=taxi", "data.n=13")) != dataset_key(cfg)
