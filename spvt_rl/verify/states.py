@@ -70,13 +70,30 @@ def _check_initial_range(states: Tensor, task: Task, path: Path) -> None:
         )
 
 
+#: `verify.initial_states` value: the states that training holds out of a finite pool
+HELDOUT = "heldout"
+
+
 def split_initial_states(cfg: DictConfig, task: Task) -> tuple[StateDraw, Tensor, str]:
-    """(training draw, SPV states [N, d], description). The two never share a state."""
+    """(training draw, SPV states [N, d], description). The two never share a state.
+
+    `verify.initial_states`: a file of states (removed from a finite pool's training draws),
+    or `heldout` / null: the first `verify.n` states held out of the task's finite pool
+    (`train.spv_seed`, `train.holdout`), or for tasks without a pool seeded draws from their
+    own stream (null only)."""
     n = int(cfg.verify.n)
     if n < 1:
         raise ValueError(f"verify.n must be positive, got {n}")
     pool = getattr(task, "reference_states", None)
     user_states = cfg.verify.get("initial_states")
+    if user_states == HELDOUT:
+        if pool is None:
+            raise ValueError(
+                f"verify.initial_states=heldout needs a task whose initial states are a finite "
+                f"pool (carla_ref); task {task.name!r} draws them from a distribution: leave "
+                "verify.initial_states unset (fresh seeded draws) or pass a .pt file"
+            )
+        user_states = None
     if user_states:
         spv = load_initial_states(user_states, task)
         if pool is not None:
@@ -118,10 +135,6 @@ def _rows_in(pool: Tensor, rows: Tensor) -> Tensor:
     return torch.tensor([tuple(r) in keys for r in pool.tolist()], dtype=torch.bool)
 
 
-#: `verify.initial_states` value: the states that training holds out of a finite pool
-HELDOUT = "heldout"
-
-
 def verification_states(cfg: DictConfig, task: Task) -> tuple[Tensor, str]:
     """(SI states [N, d], description) for `python -m spvt_rl.verify`: the file
     `verify.initial_states`, or with `heldout` the first `verify.n` of the states SPVT
@@ -130,15 +143,7 @@ def verification_states(cfg: DictConfig, task: Task) -> tuple[Tensor, str]:
     else `verify.n` seeded draws (`verify.seed`)."""
     vcfg = cfg.verify
     if vcfg.get("initial_states") == HELDOUT:
-        if getattr(task, "reference_states", None) is None:
-            raise ValueError(
-                f"verify.initial_states=heldout needs a task whose initial states are a finite "
-                f"pool (carla_ref); task {task.name!r} draws them from a distribution: leave "
-                "verify.initial_states unset (fresh seeded draws) or pass a .pt file"
-            )
-        heldout = cfg.copy()
-        heldout.verify.initial_states = None
-        _, states, text = split_initial_states(heldout, task)
+        _, states, text = split_initial_states(cfg, task)
         return states, text
     if vcfg.get("initial_states"):
         return load_initial_states(vcfg.initial_states, task), str(vcfg.initial_states)

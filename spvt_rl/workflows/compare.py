@@ -84,7 +84,7 @@ def run_compare(
             run_training(mcfg, out_dir / "train" / name)
         except TrainingInfeasible as err:
             failures[name] = str(err)
-            log.info(f"compare: {name} failed: {err}")
+            log.warning(f"compare: {name} failed: {err}")
         else:
             spec = f"{name}:{out_dir / 'train' / name / CONTROLLER_FILE}"
             if to_container(mcfg.generator) != to_container(cfg.generator):
