@@ -8,8 +8,11 @@ cross-check, then the report files (`spvt_rl.verify.report`).
 from __future__ import annotations
 
 import copy
+import ctypes
 import multiprocessing
 import os
+import signal
+import sys
 import time
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -29,6 +32,8 @@ from spvt_rl.verify.reach import normalise_method, reach
 from spvt_rl.verify.report import ControllerSPV, write_spv_report
 from spvt_rl.verify.split import DEFAULT_MAX_PIECES
 from spvt_rl.verify.vacuity import action_widths, dynamics_only_steps
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 def _prepare(module: nn.Module, dtype: torch.dtype, device: torch.device) -> nn.Module:
@@ -74,9 +79,22 @@ def reach_pool(workers: int) -> Iterator[ProcessPoolExecutor | None]:
     threads = max(1, torch.get_num_threads() // workers)
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(
-        workers, mp_context=context, initializer=torch.set_num_threads, initargs=(threads,)
+        workers, mp_context=context, initializer=_start_worker, initargs=(threads, os.getpid())
     ) as pool:
         yield pool
+
+
+def _start_worker(threads: int, parent: int) -> None:
+    """A pool process: its share of torch's threads, and (on Linux) a SIGTERM when the parent
+    dies, so a killed verify does not leave its reach processes computing."""
+    torch.set_num_threads(threads)
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        except (OSError, AttributeError):  # no prctl in this libc: the old behaviour
+            return
+        if os.getppid() != parent:  # the parent died before the request: stop now
+            os._exit(1)
 
 
 def verify_controller(
@@ -100,41 +118,87 @@ def verify_controller(
     `reach_options` go to `reach` (split_widths, max_pieces). With a `pool` (`reach_pool`)
     and a CPU batch the chunks run in its processes; every chunk's counts are the same as in
     this process (same arithmetic, same order within a chunk)."""
+    steps, _ = reach_counts(
+        generator, controller, task, states, K, method, image_eps=image_eps,
+        chunk_size=chunk_size, bound_options=bound_options, progress=progress, desc=desc,
+        coupled=coupled, reach_options=reach_options, pool=pool,
+    )  # fmt: skip
+    return steps
+
+
+def reach_counts(
+    generator: nn.Module,
+    controller: nn.Module,
+    task: Task,
+    states: Tensor,
+    K: int,
+    method: str,
+    *,
+    image_eps: float = 0.0,
+    chunk_size: int = 500,
+    bound_options: Mapping[str, Any] | None = None,
+    progress: bool = True,
+    desc: str = "reach",
+    coupled: bool = True,
+    reach_options: Mapping[str, Any] | None = None,
+    pool: ProcessPoolExecutor | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`verify_controller`'s counts [N] and the width of each state's step-0 action box [N]
+    (max over action dimensions; NaN where the reach bounded no step 0: an unsafe initial
+    box, or a state the dynamics decided first). That box is the bound method's action box
+    at the point state, the one the certificate starts from, so `action_widths` reuses it
+    instead of bounding every state again."""
     chunks = _chunks(states.shape[0], chunk_size)
     options = {**dict(reach_options or {}), **dict(bound_options or {})}
     job = (generator, controller, task, K, method, image_eps, coupled, options)
     if pool is not None and len(chunks) > 1 and states.device.type == "cpu":
-        return _verify_in_pool(pool, job, [states[sl] for sl in chunks], progress, desc)
-    steps = []
-    with tqdm(total=len(chunks) * K, desc=desc, unit="step", disable=not progress) as bar:
-        for i, sl in enumerate(chunks):
-            bar.set_postfix(chunk=f"{i + 1}/{len(chunks)}")
-            steps.append(_reach_chunk(job, states[sl], on_step=lambda _k: bar.update(1)))
-    return np.concatenate(steps)
+        parts = _in_pool(pool, _reach_chunk, job, [states[sl] for sl in chunks], progress, desc)
+    else:
+        parts = []
+        with tqdm(total=len(chunks) * K, desc=desc, unit="step", disable=not progress) as bar:
+            for i, sl in enumerate(chunks):
+                bar.set_postfix(chunk=f"{i + 1}/{len(chunks)}")
+                parts.append(_reach_chunk(job, states[sl], on_step=lambda _k: bar.update(1)))
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
-def _reach_chunk(job: tuple, s: Tensor, on_step: Callable[[int], None] | None = None) -> np.ndarray:
-    """One chunk's verified-step counts (here or in a pool process)."""
+def _reach_chunk(
+    job: tuple, s: Tensor, on_step: Callable[[int], None] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """One chunk's verified-step counts and step-0 action widths (here or in a pool process)."""
     generator, controller, task, K, method, image_eps, coupled, options = job
     result = reach(
         generator, controller, task, s, s, K, method, image_eps, coupled=coupled,
         on_step=on_step, **options,
     )  # fmt: skip
-    return result.verified_steps.cpu().numpy()
+    if K > 0:
+        width = (result.action_upper[0] - result.action_lower[0]).amax(dim=1)
+        width = torch.where(result.propagated[1], width, float("nan"))
+    else:
+        width = torch.full_like(s[:, 0], float("nan"))
+    return result.verified_steps.cpu().numpy(), width.cpu().numpy()
 
 
-def _verify_in_pool(
-    pool: ProcessPoolExecutor, job: tuple, parts: list[Tensor], progress: bool, desc: str
-) -> np.ndarray:
-    """`_reach_chunk` on every part in the pool; the bar advances per finished chunk."""
-    K = job[3]
-    out: list[np.ndarray | None] = [None] * len(parts)
-    with tqdm(total=len(parts) * K, desc=desc, unit="step", disable=not progress) as bar:
-        futures = {pool.submit(_reach_chunk, job, part): i for i, part in enumerate(parts)}
+def _in_pool(
+    pool: ProcessPoolExecutor,
+    work: Callable,
+    job: tuple,
+    parts: list,
+    progress: bool,
+    desc: str,
+    per_part: int | None = None,
+    unit: str = "step",
+) -> list:
+    """`work(job, part)` for every part in the pool, results in the parts' order; the bar
+    advances by `per_part` (default K, job[3]) per finished part."""
+    step = job[3] if per_part is None else per_part
+    out: list = [None] * len(parts)
+    with tqdm(total=len(parts) * step, desc=desc, unit=unit, disable=not progress) as bar:
+        futures = {pool.submit(work, job, part): i for i, part in enumerate(parts)}
         for future in as_completed(futures):
             out[futures[future]] = future.result()
-            bar.update(K)
-    return np.concatenate(out)
+            bar.update(step)
+    return out
 
 
 def falsify_controller(
@@ -148,16 +212,27 @@ def falsify_controller(
     seed: int = 0,
     progress: bool = True,
     desc: str = "falsify",
+    pool: ProcessPoolExecutor | None = None,
     **options: Any,
 ) -> np.ndarray:
-    """First unsafe step per state [N] (-1: no unsafe trajectory found)."""
-    out = []
-    for i, sl in enumerate(
-        tqdm(_chunks(states.shape[0], chunk_size), desc=desc, disable=not progress)
-    ):
-        res = falsify(generator, controller, task, states[sl], K, seed=seed + i, **options)
-        out.append(res.first_unsafe.cpu())
-    return torch.cat(out).numpy()
+    """First unsafe step per state [N] (-1: no unsafe trajectory found). Chunk i searches
+    with seed `seed + i`, so the witnesses are the same with or without a `pool`."""
+    chunks = _chunks(states.shape[0], chunk_size)
+    job = (generator, controller, task, K, seed, options)
+    parts = [(i, states[sl]) for i, sl in enumerate(chunks)]
+    if pool is not None and len(chunks) > 1 and states.device.type == "cpu":
+        out = _in_pool(pool, _falsify_chunk, job, parts, progress, desc, per_part=1, unit="chunk")
+    else:
+        out = [_falsify_chunk(job, part) for part in tqdm(parts, desc=desc, disable=not progress)]
+    return np.concatenate(out)
+
+
+def _falsify_chunk(job: tuple, part: tuple[int, Tensor]) -> np.ndarray:
+    """One chunk's first unsafe steps (here or in a pool process)."""
+    generator, controller, task, K, seed, options = job
+    index, s = part
+    res = falsify(generator, controller, task, s, K, seed=seed + index, **options)
+    return res.first_unsafe.cpu().numpy()
 
 
 def run_spv(
@@ -224,7 +299,7 @@ def run_spv(
         for name, controller in controllers.items():
             ctrl = _prepare(controller, dtype, device)
             t0, c0 = time.perf_counter(), time.process_time()
-            steps = verify_controller(
+            steps, first_widths = reach_counts(
                 gen, ctrl, task, states, K, method, image_eps=image_eps, chunk_size=chunk_size,
                 bound_options=bound_options, progress=progress, desc=f"reach {name}",
                 coupled=coupled, pool=pool,
@@ -236,7 +311,7 @@ def run_spv(
             t0 = time.perf_counter()
             widths = action_widths(
                 gen, ctrl, task, states, method, image_eps=image_eps, chunk_size=chunk_size,
-                bound_options=bound_options, seed=seed,
+                bound_options=bound_options, seed=seed, bounded=first_widths,
             )  # fmt: skip
             seconds["action widths"] = time.perf_counter() - t0
             first_unsafe = None
@@ -244,10 +319,11 @@ def run_spv(
                 t1, c1 = time.perf_counter(), time.process_time()
                 first_unsafe = falsify_controller(
                     gen, ctrl, task, states, K, chunk_size=falsify_chunk, seed=seed, progress=progress,
-                    desc=f"falsify {name}", search_dtype=search_dtype, **fopts,
+                    desc=f"falsify {name}", search_dtype=search_dtype, pool=pool, **fopts,
                 )  # fmt: skip
                 seconds["falsify"] = time.perf_counter() - t1
-                seconds["falsify CPU"] = time.process_time() - c1
+                if pool is None:
+                    seconds["falsify CPU"] = time.process_time() - c1
                 errors += _soundness_errors(name, steps, dyn_steps, first_unsafe)
             results[name] = ControllerSPV(steps, first_unsafe, seconds, dyn_steps, widths)
     if out_dir is not None:

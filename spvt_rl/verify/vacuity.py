@@ -16,7 +16,9 @@ dynamics, not the network. Two diagnostics tell a user when that happens:
   controller-output units (the full range is 2), the max over action dimensions per state. The
   sampled width is a lower estimate of the true range (it leaves out the image eps); a CROWN
   width far above it is relaxation looseness, a sampled width near 2 means the images
-  themselves carry little state information.
+  themselves carry little state information. In `run_spv` the CROWN width is that of the
+  reach's own step-0 action box (the box the certificate starts from), so it costs no second
+  bound pass.
 
 Vacuity rule: with gain(K) = verified(K) - dynamics_only(K) for K = 0..K_max, a certificate is
 vacuous when max_K gain(K) <= `VACUOUS_TOLERANCE` (0.01, an absolute fraction of the N states);
@@ -132,25 +134,33 @@ def action_widths(
     bound_options: Mapping[str, Any] | None = None,
     samples: int = WIDTH_SAMPLES,
     seed: int = 0,
+    bounded: np.ndarray | None = None,
 ) -> ActionWidths:
     """CROWN and sampled action widths at the point states (models in dtype/device, eval):
     the bound method's action box over the latent box in chunks of `chunk_size` states, and
-    max - min over `samples` latents (`sampled_action_width`)."""
-    bounded = []
+    max - min over `samples` latents (`sampled_action_width`). `bounded` [N]: widths already
+    known (the reach's step-0 action boxes, `spvt_rl.verify.spv.reach_counts`), NaN where
+    not; only the NaN states are bounded here."""
+    n = states.shape[0]
+    if bounded is None:
+        crown = np.full(n, np.nan)
+    else:
+        crown = np.array(bounded, dtype=float)
+        if crown.shape != (n,):
+            raise ValueError(f"bounded widths must be [{n}], got {crown.shape}")
+    todo = torch.from_numpy(np.flatnonzero(np.isnan(crown))).to(states.device)
     with torch.no_grad():
-        for i in range(0, states.shape[0], max(int(chunk_size), 1)):
-            s = states[i : i + chunk_size]
+        for i in range(0, todo.numel(), max(int(chunk_size), 1)):
+            rows = todo[i : i + chunk_size]
+            s = states[rows]
             a_lo, a_hi = action_bounds(
                 generator, controller, task, s, s, method, image_eps, **dict(bound_options or {})
             )
-            bounded.append(a_hi - a_lo)
-    crown = torch.cat(bounded)
+            crown[rows.cpu().numpy()] = (a_hi - a_lo).amax(dim=1).cpu().numpy()
     latents = latent_samples(task, samples, seed, states.dtype, states.device)
     sampled = sampled_action_width(generator, controller, task, states, latents)
     return ActionWidths(
-        crown=crown.amax(dim=1).cpu().numpy(),
-        sampled=sampled.amax(dim=1).cpu().numpy(),
-        samples=int(samples),
+        crown=crown, sampled=sampled.amax(dim=1).cpu().numpy(), samples=int(samples)
     )
 
 

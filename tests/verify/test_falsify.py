@@ -72,9 +72,9 @@ def test_run_spv_fails_loudly_when_verification_claims_a_falsified_state(
     K = 10
 
     def overclaiming(gen, ctrl, task, states, K, method, **_):
-        return np.full(states.shape[0], K)
+        return np.full(states.shape[0], K), np.full(states.shape[0], np.nan)
 
-    monkeypatch.setattr(spv, "verify_controller", overclaiming)
+    monkeypatch.setattr(spv, "reach_counts", overclaiming)
     with pytest.raises(SoundnessError, match="SOUNDNESS BUG"):
         spv.run_spv(
             gen, {"broken": ctrl}, toy_task, states, K, "ibp", tmp_path, progress=False,

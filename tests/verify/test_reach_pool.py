@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -9,7 +13,14 @@ import torch
 from spvt_rl.models.controller import MLPController
 from spvt_rl.models.generator import MLPGenerator
 from spvt_rl.tasks import make_task
-from spvt_rl.verify.spv import resolve_workers, run_spv, verify_controller
+from spvt_rl.verify.spv import (
+    falsify_controller,
+    reach_counts,
+    reach_pool,
+    resolve_workers,
+    run_spv,
+    verify_controller,
+)
 
 
 def test_two_reach_processes_give_the_counts_of_one_process(tmp_path):
@@ -29,6 +40,19 @@ def test_two_reach_processes_give_the_counts_of_one_process(tmp_path):
     )  # fmt: skip
     np.testing.assert_array_equal(pooled["c"].verified_steps, alone)
     assert "reach processes: 2" in (tmp_path / "summary.md").read_text()
+    # the step-0 widths and the falsifier's witnesses do not depend on the process either
+    _, widths = reach_counts(gen, ctrl, task, states, 12, "crown", chunk_size=5, progress=False)
+    witnesses = falsify_controller(gen, ctrl, task, states, 40, chunk_size=5, progress=False)
+    assert (witnesses >= 0).any()  # random networks leave the lane within 40 steps
+    with reach_pool(2) as pool:
+        _, pooled_widths = reach_counts(
+            gen, ctrl, task, states, 12, "crown", chunk_size=5, progress=False, pool=pool
+        )
+        pooled_witnesses = falsify_controller(
+            gen, ctrl, task, states, 40, chunk_size=5, progress=False, pool=pool
+        )
+    np.testing.assert_array_equal(pooled_widths, widths)
+    np.testing.assert_array_equal(pooled_witnesses, witnesses)
 
 
 def test_workers_setting_is_checked_and_auto_follows_threads_and_device():
@@ -39,3 +63,37 @@ def test_workers_setting_is_checked_and_auto_follows_threads_and_device():
     for bad in (0, -1, 1.5, "many", True):
         with pytest.raises(ValueError, match=r"verify\.workers"):
             resolve_workers(bad, 8, "cpu")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal is Linux's")
+def test_reach_processes_stop_when_verify_is_killed(tmp_path):
+    script = (
+        "import os, time\n"
+        "from spvt_rl.verify.spv import reach_pool\n"
+        "with reach_pool(2) as pool:\n"
+        "    futures = [pool.submit(time.sleep, 120) for _ in range(2)]\n"
+        "    time.sleep(0.5)\n"
+        "    print(' '.join(str(p) for p in pool._processes), flush=True)\n"
+        "    time.sleep(120)\n"
+    )
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        workers = [int(p) for p in parent.stdout.readline().split()]
+        assert len(workers) == 2 and all(_alive(p) for p in workers)
+        parent.kill()  # SIGKILL: no cleanup runs in the parent
+        parent.wait(timeout=10)
+        deadline = time.monotonic() + 20
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(p) for p in workers), "pool processes outlived their parent"
+    finally:
+        parent.kill()
+
+
+def _alive(pid: int) -> bool:
+    """Whether `pid` runs (a zombie, dead but not reaped, counts as gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ")[1][0] != "Z"
+    except FileNotFoundError:
+        return False

@@ -12,7 +12,7 @@ from spvt_rl.models.controller import MLPController
 from spvt_rl.verify.dynamics_only import dynamics_only_reach
 from spvt_rl.verify.reach import reach
 from spvt_rl.verify.report import SUMMARY_JSON, ControllerSPV, read_curve_csv, write_spv_report
-from spvt_rl.verify.spv import run_spv
+from spvt_rl.verify.spv import reach_counts, run_spv
 from spvt_rl.verify.vacuity import (
     VACUOUS_TEXT,
     action_widths,
@@ -105,6 +105,27 @@ def test_bound_width_contains_the_sampled_width(toy_task, toy_models):
     assert z.shape == (32, 3) and torch.unique(z[:8], dim=0).shape[0] == 8
     assert (z[:8].abs() == toy_task.latent_bound).all()
     assert (z.abs() <= toy_task.latent_bound).all()
+
+
+def test_the_reach_step0_widths_are_the_standalone_bound(toy_task, toy_models):
+    """run_spv reports the reach's own step-0 action boxes as CROWN's width: they are the
+    bound pass on the point states, coupled rows or not, and states with no step 0 (an
+    unsafe start) are bounded by action_widths itself."""
+    gen, ctrl = toy_models
+    states = _states(toy_task, 24)
+    states[0, 0] = 10.0  # far off the lane: unsafe at the start, no step-0 box
+    alone = action_widths(gen, ctrl, toy_task, states, "crown").crown
+    for coupled in (True, False):
+        steps, first = reach_counts(
+            gen, ctrl, toy_task, states, 6, "crown", chunk_size=10, progress=False,
+            coupled=coupled,
+        )  # fmt: skip
+        assert steps[0] == -1 and np.isnan(first[0]) and not np.isnan(first[1:]).any()
+        np.testing.assert_allclose(first[1:], alone[1:], rtol=0, atol=1e-12)
+        reused = action_widths(gen, ctrl, toy_task, states, "crown", bounded=first).crown
+        np.testing.assert_allclose(reused, alone, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="bounded widths must be"):
+        action_widths(gen, ctrl, toy_task, states, "crown", bounded=first[:5])
 
 
 def test_curve_column_and_summary_json_are_consistent(toy_task, toy_models, tmp_path):
