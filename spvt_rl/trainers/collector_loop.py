@@ -26,7 +26,7 @@ from spvt_rl.loggers import log_scalars
 from spvt_rl.tasks.base import Task
 from spvt_rl.tasks.env import make_task_env
 from spvt_rl.trainers.ppo_common import make_collector
-from spvt_rl.trainers.resumable import Resumable
+from spvt_rl.trainers.resumable import Resumable, rng_states, set_rng_states
 
 
 class CollectorLoop(Resumable):
@@ -54,12 +54,29 @@ class CollectorLoop(Resumable):
         self.frames = 0
         self.history: list[dict[str, float]] = []
 
-    def loop_state(self) -> dict[str, Any]:
-        """The loop's part of a checkpoint (the subclass adds its modules and optimiser)."""
-        return {"batches_done": self.batches_done, "frames": self.frames,
-                "history": list(self.history)}  # fmt: skip
+    def checkpointed(self) -> dict[str, Any]:
+        """What the checkpoint saves besides the loop's counters: name -> an object with
+        `state_dict()` / `load_state_dict()` (losses, optimisers, buffers)."""
+        raise NotImplementedError
 
-    def load_loop_state(self, state: Mapping[str, Any]) -> None:
+    def rng_generators(self) -> tuple[torch.Generator, ...]:
+        """The generators whose states the checkpoint keeps (with torch's global one)."""
+        raise NotImplementedError
+
+    def state_dict(self) -> dict[str, Any]:
+        parts = {name: obj.state_dict() for name, obj in self.checkpointed().items()}
+        return {
+            "batches_done": self.batches_done,
+            "frames": self.frames,
+            "history": list(self.history),
+            **parts,
+            "rng": rng_states(*self.rng_generators()),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        for name, obj in self.checkpointed().items():
+            obj.load_state_dict(state[name])
+        set_rng_states(state["rng"], *self.rng_generators())
         self.batches_done = int(state["batches_done"])
         self.frames = int(state["frames"])
         self.history = [dict(h) for h in state["history"]]

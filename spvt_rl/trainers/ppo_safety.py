@@ -34,12 +34,7 @@ from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.collector_loop import CollectorLoop
 from spvt_rl.trainers.curriculum import Curriculum
 from spvt_rl.trainers.ppo_common import make_ppo_modules, ppo_update
-from spvt_rl.trainers.supervised import (
-    AdaptiveSettings,
-    StateDraw,
-    rng_states,
-    set_rng_states,
-)
+from spvt_rl.trainers.supervised import AdaptiveSettings, StateDraw
 
 
 @dataclass
@@ -186,22 +181,17 @@ class PPOSafetySPVT(CollectorLoop):
             f"{list(self.curriculum.stages)}"
         )
 
+    def checkpointed(self) -> dict[str, Any]:
+        return {"loss": self.modules.loss, "optimizer": self.optimizer, "data": self.data}
+
+    def rng_generators(self) -> tuple[torch.Generator, ...]:
+        return (self.ppo_rng,)
+
     def state_dict(self) -> dict[str, Any]:
-        return {
-            **self.loop_state(),
-            "loss": self.modules.loss.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "data": self.data.state_dict(),
-            "rng": rng_states(self.ppo_rng),
-            "reward_threshold": self.reward_threshold,
-        }
+        return {**super().state_dict(), "reward_threshold": self.reward_threshold}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        self.modules.loss.load_state_dict(state["loss"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.data.load_state_dict(state["data"])
-        set_rng_states(state["rng"], self.ppo_rng)
-        self.load_loop_state(state)
+        super().load_state_dict(state)
         self.reward_threshold = state["reward_threshold"]
         if self.reward_threshold is not None and self.data.p_rule is not None:
             self.data.p_rule.target = float(self.reward_threshold)

@@ -13,7 +13,6 @@ above `cost_limit`. The actor starts from the anchor, like SPVT.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,7 +31,6 @@ from spvt_rl.trainers.ppo_common import (
     make_ppo_modules,
     ppo_update,
 )
-from spvt_rl.trainers.supervised import rng_states, set_rng_states
 
 COST_KEY = "cost"
 
@@ -151,19 +149,11 @@ class RESPOTrainer(BaselineLoop):
             f"lambda {float(self.loss.lagrange):.3g}"
         )
 
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            **self.loop_state(),
-            "loss": self.loss.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "rng": rng_states(self.rng),
-        }
+    def checkpointed(self) -> dict[str, Any]:
+        return {"loss": self.loss, "optimizer": self.optimizer}
 
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        self.loss.load_state_dict(state["loss"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        set_rng_states(state["rng"], self.rng)
-        self.load_loop_state(state)
+    def rng_generators(self) -> tuple[torch.Generator, ...]:
+        return (self.rng,)
 
     # ---- training ----------------------------------------------------------------------------
     def targets(self, batch: TensorDictBase) -> None:

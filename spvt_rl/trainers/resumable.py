@@ -6,8 +6,21 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from spvt_rl import atomic
 from spvt_rl.models.checkpoint import load_checkpoint
+
+
+def rng_states(*generators: torch.Generator) -> dict[str, Any]:
+    """Global torch RNG plus the given generators' states (for checkpoints)."""
+    return {"torch": torch.get_rng_state(), "generators": [g.get_state() for g in generators]}
+
+
+def set_rng_states(state: Mapping[str, Any], *generators: torch.Generator) -> None:
+    torch.set_rng_state(state["torch"])
+    for g, s in zip(generators, state["generators"], strict=True):
+        g.set_state(s)
 
 
 class Resumable:

@@ -21,7 +21,6 @@ The actor starts from the anchor, like SPVT, and trains for `train.total_steps` 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,7 +36,6 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from spvt_rl.tasks.cbf import PathFollowingCBF
 from spvt_rl.trainers.collector_loop import BaselineLoop
 from spvt_rl.trainers.ppo_common import actor_critic_adam, loss_total, make_actor
-from spvt_rl.trainers.supervised import rng_states, set_rng_states
 
 
 @dataclass(frozen=True)
@@ -164,21 +162,11 @@ class SACRCBFTrainer(BaselineLoop):
             f"lookahead {s.cbf_lookahead_s} s margin {s.cbf_margin}, distill {s.distill_weight}"
         )
 
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            **self.loop_state(),
-            "loss": self.loss.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "buffer": self.buffer.state_dict(),
-            "rng": rng_states(self.rng),
-        }
+    def checkpointed(self) -> dict[str, Any]:
+        return {"loss": self.loss, "optimizer": self.optimizer, "buffer": self.buffer}
 
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        self.loss.load_state_dict(state["loss"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.buffer.load_state_dict(state["buffer"])
-        set_rng_states(state["rng"], self.rng)
-        self.load_loop_state(state)
+    def rng_generators(self) -> tuple[torch.Generator, ...]:
+        return (self.rng,)
 
     # ---- training ----------------------------------------------------------------------------
     def distill_term(self, batch) -> torch.Tensor:

@@ -32,7 +32,7 @@ from spvt_rl.models.nuisance import LatentProjection
 from spvt_rl.objectives import ImitationLoss, SafetyLoss
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.curriculum import Curriculum
-from spvt_rl.trainers.resumable import Resumable
+from spvt_rl.trainers.resumable import Resumable, rng_states, set_rng_states
 
 StateDraw = Callable[[int, torch.Generator], torch.Tensor]
 PERF_IMAGES = ("generator", "dataset", "auto")
@@ -116,17 +116,6 @@ class AdaptiveSettings:
             hard_fraction=float(self.hard_fraction) if self.enabled else 0.0,
             generator=generator,
         )
-
-
-def rng_states(*generators: torch.Generator) -> dict[str, Any]:
-    """Global torch RNG plus the given generators' states (for checkpoints)."""
-    return {"torch": torch.get_rng_state(), "generators": [g.get_state() for g in generators]}
-
-
-def set_rng_states(state: Mapping[str, Any], *generators: torch.Generator) -> None:
-    torch.set_rng_state(state["torch"])
-    for g, s in zip(generators, state["generators"], strict=True):
-        g.set_state(s)
 
 
 class SupervisedSPVT(Resumable):
