@@ -104,26 +104,14 @@ def verify_controller(
     states: Tensor,
     K: int,
     method: str,
-    *,
-    image_eps: float = 0.0,
-    chunk_size: int = 500,
-    bound_options: Mapping[str, Any] | None = None,
-    progress: bool = True,
-    desc: str = "reach",
-    coupled: bool = True,
-    reach_options: Mapping[str, Any] | None = None,
-    pool: ProcessPoolExecutor | None = None,
+    **options: Any,
 ) -> np.ndarray:
     """Verified-step counts [N] for point initial states (models already in dtype/device);
-    `reach_options` go to `reach` (split_widths, max_pieces). With a `pool` (`reach_pool`)
-    and a CPU batch the chunks run in its processes; every chunk's counts are the same as in
-    this process (same arithmetic, same order within a chunk)."""
-    steps, _ = reach_counts(
-        generator, controller, task, states, K, method, image_eps=image_eps,
-        chunk_size=chunk_size, bound_options=bound_options, progress=progress, desc=desc,
-        coupled=coupled, reach_options=reach_options, pool=pool,
-    )  # fmt: skip
-    return steps
+    `options` are `reach_counts`'s (chunk_size, bound_options, reach_options: split_widths,
+    max_pieces, a `pool`, ...). With a pool and a CPU batch the chunks run in its processes;
+    every chunk's counts are the same as in this process (same arithmetic, same order within
+    a chunk)."""
+    return reach_counts(generator, controller, task, states, K, method, **options)[0]
 
 
 def reach_counts(
