@@ -29,7 +29,7 @@ from spvt_rl.config import hydra_command, with_values
 from spvt_rl.reports.pipeline import write_report
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.rollout import has_camera
-from spvt_rl.verify.states import split_initial_states
+from spvt_rl.verify.states import StateSelection, split_initial_states
 from spvt_rl.workflows.evaluate import run_evaluation
 from spvt_rl.workflows.train import CONTROLLER_FILE, run_training
 from spvt_rl.workflows.verify import run_verify
@@ -76,7 +76,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         clock("pretrain", lambda d: publish_anchor(cfg, d))
 
     # SPV states: the training command's held-out stream, saved so `verify` sees the same ones.
-    _, spv_states, spv_source = split_initial_states(cfg, task)
+    _, spv_states, spv_source = split_initial_states(StateSelection.from_config(cfg), task)
     states_file = out_dir / SPV_STATES_FILE
     torch.save(task.to_user_units(spv_states.cpu()), states_file)
 

@@ -16,7 +16,12 @@ from spvt_rl.config import compose
 from spvt_rl.models.checkpoint import load_module
 from spvt_rl.tasks import make_task
 from spvt_rl.train import run
-from spvt_rl.verify.states import load_initial_states, split_initial_states, verification_states
+from spvt_rl.verify.states import (
+    StateSelection,
+    load_initial_states,
+    split_initial_states,
+    verification_states,
+)
 from tests.conftest import REPO_ROOT
 
 pytestmark = pytest.mark.reference
@@ -35,6 +40,10 @@ def _cfg(ref: Path, *extra: str):
     return compose(["task=carla_ref", f"task.reference_dir={ref}", *FAST, *extra])
 
 
+def _selection(cfg) -> StateSelection:
+    return StateSelection.from_config(cfg)
+
+
 def test_train_command_writes_the_comparison(carla_reference_dir, spvt_home, tmp_path):
     out = tmp_path / "run"
     results = run(_cfg(carla_reference_dir, "verify.n=16", "verify.k_max=5"), out)
@@ -44,7 +53,7 @@ def test_train_command_writes_the_comparison(carla_reference_dir, spvt_home, tmp
     # spv_states.pt (task units) reloads through verify.initial_states to the states SPV used
     cfg = _cfg(carla_reference_dir, "verify.n=16", "verify.k_max=5")
     task = make_task(cfg.task)
-    spv = split_initial_states(cfg, task)[1]
+    spv = split_initial_states(_selection(cfg), task)[1]
     reloaded = load_initial_states(out / "spv_states.pt", task)
     assert reloaded.shape == spv.shape
     assert torch.allclose(reloaded.double(), spv.double(), rtol=0, atol=1e-6)
@@ -69,21 +78,21 @@ def test_train_command_writes_the_comparison(carla_reference_dir, spvt_home, tmp
 def test_spv_states_are_held_out_of_the_training_pool(carla_reference_dir):
     cfg = _cfg(carla_reference_dir, "verify.n=500")
     task = make_task(cfg.task)
-    draw, spv, _ = split_initial_states(cfg, task)
+    draw, spv, _ = split_initial_states(_selection(cfg), task)
     train = draw(20000, torch.Generator().manual_seed(0))
     spv_rows = {tuple(r) for r in spv.tolist()}
     assert len(spv_rows) == 500
     assert not spv_rows & {tuple(r) for r in train.tolist()}
     # the same seed holds out the same states (a sweep compares on identical states)
-    assert torch.equal(spv, split_initial_states(cfg, task)[1])
+    assert torch.equal(spv, split_initial_states(_selection(cfg), task)[1])
     # a smaller SPV uses the first of the same held-out states, never trained on either
-    small = split_initial_states(_cfg(carla_reference_dir, "verify.n=100"), task)[1]
+    small = split_initial_states(_selection(_cfg(carla_reference_dir, "verify.n=100")), task)[1]
     assert torch.equal(small, spv[:100])
-    held = split_initial_states(_cfg(carla_reference_dir, "verify.n=2000"), task)[1]
+    held = split_initial_states(_selection(_cfg(carla_reference_dir, "verify.n=2000")), task)[1]
     assert not {tuple(r) for r in held.tolist()} & {tuple(r) for r in train.tolist()}
     # `verify.initial_states=heldout` re-checks a trained controller on exactly those states
     again, text = verification_states(
-        _cfg(carla_reference_dir, "verify.n=500", "verify.initial_states=heldout"), task
+        _selection(_cfg(carla_reference_dir, "verify.n=500", "verify.initial_states=heldout")), task
     )
     assert torch.equal(again, spv) and "held out" in text
 
@@ -91,7 +100,7 @@ def test_spv_states_are_held_out_of_the_training_pool(carla_reference_dir):
 def test_heldout_states_need_a_finite_pool():
     cfg = compose(["task=lane", "verify.initial_states=heldout"])
     with pytest.raises(ValueError, match="finite pool"):
-        verification_states(cfg, make_task(cfg.task))
+        verification_states(_selection(cfg), make_task(cfg.task))
 
 
 def _cli(args: list[str], env_home: Path, cwd: Path) -> subprocess.CompletedProcess:

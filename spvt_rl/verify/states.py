@@ -8,10 +8,11 @@ seeded stream (`train.spv_seed`) or, for tasks whose initial distribution is a f
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
-from omegaconf import DictConfig
 from torch import Tensor
 
 from spvt_rl.models.checkpoint import read_torch_file
@@ -74,18 +75,43 @@ def _check_initial_range(states: Tensor, task: Task, path: Path) -> None:
 HELDOUT = "heldout"
 
 
-def split_initial_states(cfg: DictConfig, task: Task) -> tuple[StateDraw, Tensor, str]:
+@dataclass(frozen=True)
+class StateSelection:
+    """Which initial states SPV runs on: `n` (verify.n), `initial_states` (a .pt file,
+    `HELDOUT` or None), `seed` (verify.seed: the verify command's own draws), `spv_seed` and
+    `holdout` (train.spv_seed, train.holdout: the stream and the pool part kept from training)."""
+
+    n: int
+    initial_states: str | None = None
+    seed: int = 0
+    spv_seed: int = 0
+    holdout: int = 0
+
+    @classmethod
+    def from_config(cls, cfg: Any) -> StateSelection:
+        """From the validated run config (its `verify` and `train` sections)."""
+        path = cfg.verify.get("initial_states")
+        return cls(
+            n=int(cfg.verify.n),
+            initial_states=None if path is None else str(path),
+            seed=int(cfg.verify.seed),
+            spv_seed=int(cfg.train.spv_seed),
+            holdout=int(cfg.train.get("holdout") or 0),
+        )
+
+
+def split_initial_states(selection: StateSelection, task: Task) -> tuple[StateDraw, Tensor, str]:
     """(training draw, SPV states [N, d], description). The two never share a state.
 
     `verify.initial_states`: a file of states (removed from a finite pool's training draws),
     or `heldout` / null: the first `verify.n` states held out of the task's finite pool
     (`train.spv_seed`, `train.holdout`), or for tasks without a pool seeded draws from their
     own stream (null only)."""
-    n = int(cfg.verify.n)
+    n = selection.n
     if n < 1:
         raise ValueError(f"verify.n must be positive, got {n}")
     pool = getattr(task, "reference_states", None)
-    user_states = cfg.verify.get("initial_states")
+    user_states = selection.initial_states
     if user_states == HELDOUT:
         if pool is None:
             raise ValueError(
@@ -100,24 +126,24 @@ def split_initial_states(cfg: DictConfig, task: Task) -> tuple[StateDraw, Tensor
             keep = ~_rows_in(pool, spv)
             return _pool_draw(pool[keep]), spv, f"{user_states} (removed from the training pool)"
         return task.sample_initial_states, spv, f"{user_states}"
-    g = make_generator(derived_seed(int(cfg.train.spv_seed), "spv-states"))
+    g = make_generator(derived_seed(selection.spv_seed, "spv-states"))
     if pool is not None:
         # hold out max(n, train.holdout) states, so that runs verified on fewer states still
         # never train on the states a full-size SPV (the first `holdout`) will use
-        held = max(n, int(cfg.train.get("holdout") or 0))
+        held = max(n, selection.holdout)
         if held >= pool.shape[0]:
             raise ValueError(f"holding out {held} states leaves none of the pool of {len(pool)}")
         perm = torch.randperm(pool.shape[0], generator=g)
         spv, train = pool[perm[:n]], pool[perm[held:]]
         text = (
             f"{n} of {held} states held out of the task's pool of {pool.shape[0]} (seed "
-            f"{cfg.train.spv_seed}); training draws from the other {train.shape[0]}"
+            f"{selection.spv_seed}); training draws from the other {train.shape[0]}"
         )
         return _pool_draw(train), spv, text
     spv = task.sample_initial_states(n, g)
     text = (
         f"{n} i.i.d. draws from the task's initial distribution (own stream, seed "
-        f"{cfg.train.spv_seed}); training states come from the training stream"
+        f"{selection.spv_seed}); training states come from the training stream"
     )
     return task.sample_initial_states, spv, text
 
@@ -135,20 +161,19 @@ def _rows_in(pool: Tensor, rows: Tensor) -> Tensor:
     return torch.tensor([tuple(r) in keys for r in pool.tolist()], dtype=torch.bool)
 
 
-def verification_states(cfg: DictConfig, task: Task) -> tuple[Tensor, str]:
+def verification_states(selection: StateSelection, task: Task) -> tuple[Tensor, str]:
     """(SI states [N, d], description) for `python -m spvt_rl.verify`: the file
     `verify.initial_states`, or with `heldout` the first `verify.n` of the states SPVT
     training holds out of the task's finite pool (`train.spv_seed`, `train.holdout`: what a
     train run verifies, so that a shipped controller is re-checked on states it never saw),
     else `verify.n` seeded draws (`verify.seed`)."""
-    vcfg = cfg.verify
-    if vcfg.get("initial_states") == HELDOUT:
-        _, states, text = split_initial_states(cfg, task)
+    if selection.initial_states == HELDOUT:
+        _, states, text = split_initial_states(selection, task)
         return states, text
-    if vcfg.get("initial_states"):
-        return load_initial_states(vcfg.initial_states, task), str(vcfg.initial_states)
-    n = int(vcfg.n)
+    if selection.initial_states:
+        return load_initial_states(selection.initial_states, task), selection.initial_states
+    n = selection.n
     if n <= 0:
         raise ValueError(f"verify.n must be positive, got {n}")
-    states = task.sample_initial_states(n, make_generator(int(vcfg.seed)))
-    return states, f"{n} i.i.d. draws from the task's initial distribution (seed {vcfg.seed})"
+    states = task.sample_initial_states(n, make_generator(selection.seed))
+    return states, f"{n} i.i.d. draws from the task's initial distribution (seed {selection.seed})"

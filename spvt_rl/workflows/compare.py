@@ -31,7 +31,7 @@ from spvt_rl.reports.compare import aggregate_seeds, comparison_rows, write_comp
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.rollout import has_camera
 from spvt_rl.trainers.checks import TrainingInfeasible
-from spvt_rl.verify.states import split_initial_states
+from spvt_rl.verify.states import StateSelection, split_initial_states
 from spvt_rl.workflows.evaluate import run_evaluation
 from spvt_rl.workflows.train import CONTROLLER_FILE, run_training
 from spvt_rl.workflows.verify import run_verify
@@ -71,7 +71,7 @@ def run_compare(
             )
         methods = {name: methods[name] for name in only}
     seconds: dict[str, float] = {}
-    _, spv_states, _ = split_initial_states(cfg, task)
+    _, spv_states, _ = split_initial_states(StateSelection.from_config(cfg), task)
     states_file = out_dir / SPV_STATES_FILE
     torch.save(task.to_user_units(spv_states.cpu()), states_file)
 

@@ -48,7 +48,7 @@ from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.checks import generator_reward, imitation_error
 from spvt_rl.trainers.factory import build_trainer
 from spvt_rl.verify.spv import reach_options, run_spv
-from spvt_rl.verify.states import split_initial_states
+from spvt_rl.verify.states import StateSelection, split_initial_states
 
 log = logging.getLogger(__name__)
 
@@ -101,7 +101,7 @@ def run_training(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
     generator, anchor = load_models(cfg, task)
     generator, anchor = generator.to(device).eval(), anchor.to(device).eval()
     image_eps = resolve_image_eps(cfg.verify.get("image_eps", 0.0), task, generator)
-    draw, spv_states, spv_source = split_initial_states(cfg, task)
+    draw, spv_states, spv_source = split_initial_states(StateSelection.from_config(cfg), task)
     torch.save(task.to_user_units(spv_states).cpu(), out_dir / SPV_STATES_FILE)
 
     ckpt = checkpoint_path(cfg, task, generator, anchor)

@@ -22,7 +22,7 @@ from spvt_rl.runtime import resolve_device, resolve_dtype
 from spvt_rl.tasks import make_task
 from spvt_rl.verify.report import ControllerSPV
 from spvt_rl.verify.spv import reach_options, result_line, run_spv
-from spvt_rl.verify.states import verification_states
+from spvt_rl.verify.states import StateSelection, verification_states
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +48,7 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
     generator, anchor = load_models(cfg, task, need_anchor=need_anchor)
     controllers = load_controllers(cfg, task, specs, anchor)
     image_eps = resolve_image_eps(vcfg.get("image_eps", 0.0), task, generator)
-    states, source = verification_states(cfg, task)
+    states, source = verification_states(StateSelection.from_config(cfg), task)
 
     bounds_cfg = to_container(cfg.bounds) or {}
     method = bounds_cfg.pop("method", "crown")
