@@ -124,6 +124,7 @@ def fallback_arch(cfg: DictConfig, task: Task) -> dict | None:
 
 
 # name=path, or name:path with a name of 2+ characters (so that C:\... stays a path)
+_DRIVE_LIKE = re.compile(r"^[A-Za-z]:")
 _NAMED_SPEC = re.compile(r"^(?:([A-Za-z_][\w.-]*)\s*=|([A-Za-z_][\w.-]+)\s*:)\s*(.+)$")
 
 
@@ -155,6 +156,17 @@ def parse_controller_specs(specs: Sequence[str] | None) -> list[tuple[str, str |
     return out
 
 
+def _refuse_drive_letter_spec(path: str) -> None:
+    """`d:/x.pt` reads as a path on drive d: (names before ':' need two or more characters);
+    where no such file exists, say so instead of a bare "not found"."""
+    if _DRIVE_LIKE.match(path) and not Path(path).is_file():
+        raise FileNotFoundError(
+            f"controller checkpoint not found: {path}. A one-letter name before ':' reads as a "
+            f"Windows drive letter, so this entry is a path; name the controller with two or "
+            f"more characters ({path[0]}{path[0]}:{path[2:]}) or write name=path"
+        )
+
+
 def load_controllers(
     cfg: DictConfig, task: Task, specs: Sequence[str] | None, anchor: nn.Module | None
 ) -> dict[str, nn.Module]:
@@ -168,6 +180,7 @@ def load_controllers(
                 raise ValueError("the task's anchor controller was requested but not loaded")
             controller, label = anchor, name
         else:
+            _refuse_drive_letter_spec(path)
             controller = load_module(
                 path, fallback_arch=fallback_arch(cfg, task), what="controller checkpoint"
             )

@@ -8,8 +8,9 @@ import json
 import pytest
 import torch
 
-from spvt_rl.artifacts.models import parse_controller_specs, resolve_image_eps
+from spvt_rl.artifacts.models import load_controllers, parse_controller_specs, resolve_image_eps
 from spvt_rl.config import compose
+from spvt_rl.tasks import make_task
 from spvt_rl.verify.command import run
 from spvt_rl.verify.report import CURVE_COLUMNS, read_curve_csv
 
@@ -97,6 +98,14 @@ def test_several_controllers_and_user_unit_states(carla_reference_dir, tmp_path)
     assert rows[0] == ["anchor", "authors", "pid_controller"] and len(rows) == 5
     assert all(r[0] == r[1] == r[2] for r in rows[1:])  # the same weights, loaded three ways
     assert int(rows[4][0]) == 6  # the centre of the lane is verified for the whole horizon
+
+
+def test_a_one_letter_name_reads_as_a_drive_and_the_error_says_so(tmp_path):
+    spec = f"d:{tmp_path}/c.pt"
+    assert parse_controller_specs([spec]) == [("c", spec)]  # a path on drive d:
+    cfg = compose(["task=lane"])
+    with pytest.raises(FileNotFoundError, match=r"Windows drive letter.*dd:"):
+        load_controllers(cfg, make_task(cfg.task), [spec], None)
 
 
 def test_controller_specs_and_image_eps_errors(carla_reference_dir, tmp_path):
