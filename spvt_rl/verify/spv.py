@@ -140,7 +140,8 @@ def reach_counts(
     options = {**dict(reach_options or {}), **dict(bound_options or {})}
     job = (generator, controller, task, K, method, image_eps, coupled, options)
     if pool is not None and len(chunks) > 1 and states.device.type == "cpu":
-        parts = _in_pool(pool, _reach_chunk, job, [states[sl] for sl in chunks], progress, desc)
+        parts = [states[sl] for sl in chunks]
+        parts = _in_pool(pool, _reach_chunk, job, parts, progress, desc, per_part=K)
     else:
         parts = []
         with tqdm(total=len(chunks) * K, desc=desc, unit="step", disable=not progress) as bar:
@@ -174,18 +175,17 @@ def _in_pool(
     parts: list,
     progress: bool,
     desc: str,
-    per_part: int | None = None,
+    per_part: int,
     unit: str = "step",
 ) -> list:
     """`work(job, part)` for every part in the pool, results in the parts' order; the bar
-    advances by `per_part` (default K, job[3]) per finished part."""
-    step = job[3] if per_part is None else per_part
+    advances by `per_part` per finished part."""
     out: list = [None] * len(parts)
-    with tqdm(total=len(parts) * step, desc=desc, unit=unit, disable=not progress) as bar:
+    with tqdm(total=len(parts) * per_part, desc=desc, unit=unit, disable=not progress) as bar:
         futures = {pool.submit(work, job, part): i for i, part in enumerate(parts)}
         for future in as_completed(futures):
             out[futures[future]] = future.result()
-            bar.update(step)
+            bar.update(per_part)
     return out
 
 
