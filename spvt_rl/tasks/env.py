@@ -1,20 +1,23 @@
-"""One TorchRL environment for every task: `SPVTEnv(task, obs="camera" | "generator", ...)`.
+"""One TorchRL environment for every task: `make_task_env(task, n, obs="camera" | "generator")`.
 
-Batched (`batch_size=[N]`): N vehicles step together. Each step applies `Task.step` to the
-controller output ("action" in [-1, 1]^action_dim, clipped to that box like an actuator),
+`SPVTEnv` is batched (`batch_size=[N]`): N vehicles step together. Each step applies `Task.step`
+to the controller output ("action" in [-1, 1]^action_dim, clipped to that box like an actuator),
 computes `Task.reward`, terminates an env whose next state is unsafe (`Task.is_safe`) and
 truncates it after `episode_length` steps. Observations:
 
 * "image" [N, 1, H, W] in [-1, 1]: from the task's true camera h(s, omega) (`obs="camera"`; one
-  omega per episode, advanced along the trajectory, fresh sensor noise every frame) or from a
-  generator g(z, condition(s)) with a fresh z ~ U(latent box) every step (`obs="generator"`,
-  through the chain's `spvt_rl.models.chain.generator_module`);
+  omega per episode, advanced along the trajectory, fresh sensor noise every frame). With
+  `obs="state"` the env has no image; `make_task_env(obs="generator")` appends the
+  `GeneratorObservation` transform, which writes g(z, condition(s)) with a fresh z ~ U(latent
+  box) every frame through the chain's `spvt_rl.models.chain.generator_module`;
 * "state" [N, state_dim]: the true state (SI units) for logging and for the safety loss; a
-  controller must not read it.
+  controller must not read it. It is also the env's state spec: `reset(td, set_state=True)`
+  starts from the states in td["state"] (through a `TransformedEnv` too).
 
 Resets are per env (`"_reset"` masks), the initial states come from `Task.sample_initial_states`
-unless `reset(td, set_state=True)` passes them in "state". The env is stateful (it keeps the
-states, omegas and step counts); every random draw comes from its seeded `torch.Generator`.
+unless set_state passes them in. The env is stateful (it keeps the states, omegas and step
+counts); every random draw comes from its seeded `torch.Generator` (`env.rng`, reseeded in place
+by `set_seed`, so the generator transform that shares it follows).
 """
 
 from __future__ import annotations
@@ -25,16 +28,17 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, TransformedEnv
 
 from spvt_rl.models.chain import generator_module
 from spvt_rl.tasks.base import Task
+from spvt_rl.tasks.generator_obs import GeneratorObservation
 
-OBS_MODES = ("camera", "generator")
+OBS_MODES = ("camera", "state")  # the env's own; make_task_env adds "generator"
 
 
 class SPVTEnv(EnvBase):
-    """Batched closed loop of a task's dynamics with camera or generator observations."""
+    """Batched closed loop of a task's dynamics, observing the true camera or the state only."""
 
     batch_locked = True
     _supports_set_state = True
@@ -43,7 +47,6 @@ class SPVTEnv(EnvBase):
         self,
         task: Task,
         obs: str = "camera",
-        generator: nn.Module | None = None,
         batch_size: Sequence[int] | int = (1,),
         episode_length: int | None = None,
         seed: int = 0,
@@ -51,7 +54,8 @@ class SPVTEnv(EnvBase):
         camera_options: dict | None = None,
     ) -> None:
         if obs not in OBS_MODES:
-            raise ValueError(f"obs must be one of {OBS_MODES}, got {obs!r}")
+            hint = " (generator images: make_task_env(obs='generator'))" if obs == "generator" else ""
+            raise ValueError(f"obs must be one of {OBS_MODES}, got {obs!r}{hint}")
         size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
         if len(size) != 1 or size[0] < 1:
             raise ValueError(f"SPVTEnv needs a batch size [N] with N >= 1, got {list(size)}")
@@ -62,31 +66,26 @@ class SPVTEnv(EnvBase):
         if self.episode_length < 1:
             raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
         self.num_envs = int(size[0])
-        self.camera = None
-        self.generator = None
-        if obs == "camera":
-            self.camera = task.make_camera(**(camera_options or {}))
-        else:
-            if generator is None:
-                raise ValueError('obs="generator" needs a generator module g(z, condition)')
-            self.generator = generator.to(self.device).eval()
-            self._check_generator()
-            self._generator_module = generator_module(self.generator, task.condition)
+        self.camera = task.make_camera(**(camera_options or {})) if obs == "camera" else None
         self._make_specs()
         self._state = torch.zeros(self.num_envs, task.state_dim, device=self.device)
         self._steps = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self._image = torch.zeros(self.num_envs, *task.image_shape, device=self.device)
         self._omega = None
+        self.rng = torch.Generator()
         self.set_seed(seed)
 
     # ---- specs ---------------------------------------------------------------------------------
     def _make_specs(self) -> None:
         n, task = self.num_envs, self.task
-        self.observation_spec = Composite(
-            image=Bounded(-1.0, 1.0, shape=(n, *task.image_shape), dtype=torch.float32),
-            state=Unbounded(shape=(n, task.state_dim), dtype=torch.float32),
-            shape=(n,),
-        )
+        state = Unbounded(shape=(n, task.state_dim), dtype=torch.float32)
+        observations = {"state": state}
+        if self.camera is not None:
+            observations["image"] = Bounded(
+                -1.0, 1.0, shape=(n, *task.image_shape), dtype=torch.float32
+            )
+        self.observation_spec = Composite(observations, shape=(n,))
+        self.state_spec = Composite(state=state.clone(), shape=(n,))  # set_state's input
         self.action_spec = Bounded(-1.0, 1.0, shape=(n, task.action_dim), dtype=torch.float32)
         self.reward_spec = Unbounded(shape=(n, 1), dtype=torch.float32)
         self.done_spec = Composite(
@@ -96,49 +95,29 @@ class SPVTEnv(EnvBase):
             shape=(n,),
         )
 
-    def _check_generator(self) -> None:
-        task = self.task
-        z = torch.zeros(1, task.latent_dim, device=self.device)
-        c = torch.zeros(1, task.condition_dim, device=self.device)
-        try:
-            with torch.no_grad():
-                out = self.generator(z, c)
-        except Exception as err:  # any failure: re-raised with the expected shapes
-            raise ValueError(
-                f"generator does not accept z [1, {task.latent_dim}] and condition "
-                f"[1, {task.condition_dim}] of task {task.name!r}: {err}"
-            ) from err
-        if tuple(out.shape[1:]) != tuple(task.image_shape):
-            raise ValueError(
-                f"generator makes images {tuple(out.shape[1:])}, task {task.name!r} needs "
-                f"{tuple(task.image_shape)}"
-            )
-
     # ---- seeding ---------------------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
-        self.rng = torch.Generator().manual_seed(int(seed if seed is not None else 0))
+        self.rng.manual_seed(int(seed if seed is not None else 0))  # in place: shared streams follow
 
     # ---- observations ------------------------------------------------------------------------------
-    def _observe(self, states: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-        """Images for the envs `rows` (long indices) in states [len(rows), d]."""
-        if self.camera is not None:
-            omega = self._omega[rows.cpu()].clone()
-            omega["noise_seed"] = torch.randint(0, 2**62, (len(rows),), generator=self.rng)
-            return self.camera.render(states, omega=omega).to(self.device)
-        z = self.task.sample_latent(len(rows), generator=self.rng, device=self.device)
-        with torch.no_grad():  # the chain's generator module: (state, latent) -> image
-            td = TensorDict({"state": states, "latent": z}, batch_size=[len(rows)])
-            image = self._generator_module(td)["image"]
-        return image.clamp(-1.0, 1.0).to(torch.float32)
+    def _observe(self, states: torch.Tensor, rows: torch.Tensor) -> None:
+        """Render the true camera's images for the envs `rows` (long indices) at states."""
+        if self.camera is None:
+            return
+        omega = self._omega[rows.cpu()].clone()
+        omega["noise_seed"] = torch.randint(0, 2**62, (len(rows),), generator=self.rng)
+        self._image[rows] = self.camera.render(states, omega=omega).to(self.device)
 
     def _output(self, done: torch.Tensor, terminated: torch.Tensor, truncated: torch.Tensor):
-        return {
-            "image": self._image.clone(),
+        out = {
             "state": self._state.clone().to(torch.float32),
             "done": done,
             "terminated": terminated,
             "truncated": truncated,
         }
+        if self.camera is not None:
+            out["image"] = self._image.clone()
+        return out
 
     # ---- reset and step -------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
@@ -165,7 +144,7 @@ class SPVTEnv(EnvBase):
                 if self._omega is None:
                     self._omega = omega[torch.zeros(n, dtype=torch.long)].clone()
                 self._omega[rows.cpu()] = omega
-            self._image[rows] = self._observe(self._state[rows], rows)
+            self._observe(self._state[rows], rows)
         false = torch.zeros(n, 1, dtype=torch.bool, device=self.device)
         return TensorDict(self._output(false, false.clone(), false.clone()), batch_size=[n])
 
@@ -189,7 +168,7 @@ class SPVTEnv(EnvBase):
             self._omega = self.camera.advance_omega(self._omega, s, s_next)
         self._state = s_next.detach()
         rows = torch.arange(self.num_envs, device=self.device)
-        self._image = self._observe(self._state, rows)
+        self._observe(self._state, rows)
         out = self._output(terminated | truncated, terminated, truncated)
         out["reward"] = reward
         return TensorDict(out, batch_size=[self.num_envs])
@@ -209,14 +188,26 @@ def make_task_env(
     seed: int = 0,
     device: str | torch.device = "cpu",
     max_steps: int | None = None,
-) -> SPVTEnv:
-    """The task's batched TorchRL env: `num_envs` copies, observing `obs` (camera | generator)."""
-    return SPVTEnv(
+) -> EnvBase:
+    """The task's batched TorchRL env: `num_envs` copies observing `obs`.
+
+    "camera": the true camera h(s, omega); "state": the state only; "generator": images from the
+    generator g(z, condition(s)), a `TransformedEnv` whose `GeneratorObservation` draws its
+    latents from the env's own seeded stream.
+    """
+    if obs == "generator" and generator is None:
+        raise ValueError('obs="generator" needs a generator module g(z, condition)')
+    if obs != "generator" and generator is not None:
+        raise ValueError(f'a generator is only used with obs="generator", got obs={obs!r}')
+    env = SPVTEnv(
         task,
-        obs=obs,
-        generator=generator,
+        obs="state" if obs == "generator" else obs,
         batch_size=int(num_envs),
         episode_length=max_steps,
         seed=int(seed),
         device=device,
     )
+    if obs != "generator":
+        return env
+    module = generator_module(generator.to(env.device), task.condition)
+    return TransformedEnv(env, GeneratorObservation(module, task, rng=env.rng))

@@ -20,7 +20,7 @@ from tqdm.auto import tqdm
 
 from spvt_rl.runtime import make_generator
 from spvt_rl.tasks.base import Task
-from spvt_rl.tasks.env import SPVTEnv, make_task_env
+from spvt_rl.tasks.env import make_task_env
 
 OBS_MODES = ("camera", "generator")
 
@@ -74,14 +74,8 @@ def rollout(
             f"initial_states must be [{episodes}, {task.state_dim}], got "
             f"{tuple(initial_states.shape)}"
         )
-    env = SPVTEnv(
-        task,
-        obs=obs,
-        generator=generator,
-        batch_size=episodes,
-        episode_length=steps,
-        seed=seed,
-        device=device,
+    env = make_task_env(
+        task, episodes, obs=obs, generator=generator, seed=seed, device=device, max_steps=steps
     )
     was_training = controller.training
     controller.eval()

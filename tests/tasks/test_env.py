@@ -11,7 +11,8 @@ from torchrl.envs.utils import check_env_specs
 
 from spvt_rl.models.generator import MLPGenerator
 from spvt_rl.tasks import make_task
-from spvt_rl.tasks.env import SPVTEnv
+from spvt_rl.tasks.env import SPVTEnv, make_task_env
+from spvt_rl.tasks.generator_obs import GeneratorObservation
 
 NAMES = ("taxi", "lane", "minicity", "drone")
 
@@ -41,10 +42,11 @@ def test_camera_env_specs_and_collector(name):
 @pytest.mark.parametrize("name", ("lane", "drone"))
 def test_generator_env_specs_and_fresh_latent_per_step(name):
     task = make_task({"name": name})
-    env = SPVTEnv(task, obs="generator", generator=_generator(task), batch_size=[3], seed=0)
+    g = _generator(task)
+    env = make_task_env(task, 3, obs="generator", generator=g, seed=0)
+    assert isinstance(env.transform, GeneratorObservation)
     check_env_specs(env, seed=2)
     td = env.reset()
-    g = env.generator
     # the image is g(z, condition(state)) for some z in the latent box: at z = 0 it is not
     with torch.no_grad():
         at_zero = g(torch.zeros(3, task.latent_dim), task.condition(td["state"]))
@@ -62,27 +64,31 @@ def test_generator_env_specs_and_fresh_latent_per_step(name):
 def test_generator_checks():
     task = make_task({"name": "taxi"})
     with pytest.raises(ValueError, match="needs a generator"):
-        SPVTEnv(task, obs="generator")
+        make_task_env(task, 1, obs="generator")
+    with pytest.raises(ValueError, match="only used with"):
+        make_task_env(task, 1, obs="camera", generator=_generator(task))
     with pytest.raises(ValueError, match="obs must be"):
         SPVTEnv(task, obs="pixels")
+    with pytest.raises(ValueError, match="make_task_env"):
+        SPVTEnv(task, obs="generator")
     wrong = MLPGenerator(task.latent_dim, task.condition_dim, (1, 4, 4), hidden=(8,))
     with pytest.raises(ValueError, match="makes images"):
-        SPVTEnv(task, obs="generator", generator=wrong)
+        make_task_env(task, 1, obs="generator", generator=wrong)
     with pytest.raises(ValueError, match="does not accept"):
-        SPVTEnv(task, obs="generator", generator=MLPGenerator(3, 2, task.image_shape, (8,)))
+        make_task_env(task, 1, obs="generator", generator=MLPGenerator(3, 2, task.image_shape, (8,)))
+    with pytest.raises(TypeError, match="generator module"):
+        GeneratorObservation(_generator(task), task)
 
 
 def test_truncation_at_episode_length_and_seeded_rollouts():
     task = make_task({"name": "taxi"})
-    env = SPVTEnv(
-        task, obs="generator", generator=_generator(task), batch_size=[2], episode_length=3, seed=5
-    )
+    env = make_task_env(task, 2, obs="generator", generator=_generator(task), seed=5, max_steps=3)
     rollout = env.rollout(3, break_when_any_done=False)
     assert rollout["next", "truncated"][:, :2].sum() == 0
     assert rollout["next", "truncated"][:, 2].all() and rollout["next", "done"][:, 2].all()
     assert not rollout["next", "terminated"].any()
-    again = SPVTEnv(
-        task, obs="generator", generator=_generator(task), batch_size=[2], episode_length=3, seed=5
+    again = make_task_env(
+        task, 2, obs="generator", generator=_generator(task), seed=5, max_steps=3
     ).rollout(3, break_when_any_done=False)
     assert torch.equal(rollout["next", "image"], again["next", "image"])
     assert torch.equal(rollout["next", "state"], again["next", "state"])
@@ -112,7 +118,7 @@ def test_termination_on_leaving_the_lane_and_reward():
 
 def test_partial_resets_restart_only_the_finished_envs():
     task = make_task({"name": "drone"})
-    env = SPVTEnv(task, obs="generator", generator=_generator(task, (8,)), batch_size=[6], seed=3)
+    env = make_task_env(task, 6, obs="generator", generator=_generator(task, (8,)), seed=3)
 
     class Tumble(nn.Module):  # full roll torque: every drone exceeds the roll limit quickly
         def forward(self, td):
@@ -133,3 +139,29 @@ def test_partial_resets_restart_only_the_finished_envs():
     # the envs that did not finish at a step keep going from where they were
     env_i, t = (~terminated[:, :-1]).nonzero()[0].tolist()
     assert torch.equal(rollout["state"][env_i, t + 1], rollout["next", "state"][env_i, t])
+
+
+def test_generator_transform_writes_g_of_the_next_state_with_the_envs_latent_stream():
+    task = make_task({"name": "lane"})
+    g = _generator(task)
+    env = make_task_env(task, 4, obs="generator", generator=g, seed=11)
+    td = env.reset()
+    before = env.base_env.rng.get_state()
+    nxt = env.step(td.set("action", torch.full((4, 1), 0.3)))["next"]
+    replay = torch.Generator()
+    replay.set_state(before)
+    z = task.sample_latent(4, generator=replay)
+    with torch.no_grad():
+        expected = g(z, task.condition(nxt["state"])).clamp(-1, 1)
+    assert torch.equal(nxt["image"], expected)
+    # set_seed on the transformed env reseeds the one stream: the same episode again
+
+    def steer(td):
+        return td.set("action", torch.full((4, 1), 0.3))
+
+    env.set_seed(11)
+    first = env.rollout(5, steer, break_when_any_done=False)
+    env.set_seed(11)
+    again = env.rollout(5, steer, break_when_any_done=False)
+    assert torch.equal(first["next", "image"], again["next", "image"])
+    assert torch.equal(first["state"], again["state"])

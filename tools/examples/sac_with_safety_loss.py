@@ -3,8 +3,8 @@
     python tools/examples/sac_with_safety_loss.py                 # lane, small random networks
     python tools/examples/sac_with_safety_loss.py --reference-dir ../shared/reference/spvt_carla
 
-The agent is plain TorchRL: `SPVTEnv` (observations from the generator g with fresh z each
-step), a `Collector`, a `TensorDictReplayBuffer`, `SACLoss` with two Q-networks on the
+The agent is plain TorchRL: the task's env with the `GeneratorObservation` transform
+(observations from the generator g with fresh z each step), a `Collector`, a `TensorDictReplayBuffer`, `SACLoss` with two Q-networks on the
 privileged state, and `SoftUpdate`. The actor's mean *is* the controller that verification
 sees (a TruncatedNormal around controller(image) on [-1, 1]). Each gradient step adds
 `SafetyLoss` on a few initial states to the SAC losses and steps one optimiser on their sum.
@@ -29,7 +29,7 @@ from spvt_rl.models.controller import MLPController
 from spvt_rl.models.generator import MLPGenerator
 from spvt_rl.objectives import SafetyLoss
 from spvt_rl.tasks import make_task
-from spvt_rl.tasks.env import SPVTEnv
+from spvt_rl.tasks.env import make_task_env
 from spvt_rl.trainers.ppo_common import make_actor
 
 
@@ -64,7 +64,7 @@ def main() -> None:
     torch.manual_seed(args.seed)
 
     task, generator, controller = models(args)
-    env = SPVTEnv(task, obs="generator", generator=generator, batch_size=[4], seed=args.seed)
+    env = make_task_env(task, 4, obs="generator", generator=generator, seed=args.seed)
     actor = make_actor(controller, task.action_dim, init_scale=0.2)
     qnet = ValueOperator(
         MLP(in_features=task.state_dim + task.action_dim, out_features=1, num_cells=[64, 64]),
