@@ -54,7 +54,9 @@ class SPVTEnv(EnvBase):
         camera_options: dict | None = None,
     ) -> None:
         if obs not in OBS_MODES:
-            hint = " (generator images: make_task_env(obs='generator'))" if obs == "generator" else ""
+            hint = (
+                " (generator images: make_task_env(obs='generator'))" if obs == "generator" else ""
+            )
             raise ValueError(f"obs must be one of {OBS_MODES}, got {obs!r}{hint}")
         size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
         if len(size) != 1 or size[0] < 1:
@@ -97,7 +99,8 @@ class SPVTEnv(EnvBase):
 
     # ---- seeding ---------------------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
-        self.rng.manual_seed(int(seed if seed is not None else 0))  # in place: shared streams follow
+        # in place, so a transform that shares the stream follows
+        self.rng.manual_seed(int(seed if seed is not None else 0))
 
     # ---- observations ------------------------------------------------------------------------------
     def _observe(self, states: torch.Tensor, rows: torch.Tensor) -> None:

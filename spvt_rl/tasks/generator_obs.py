@@ -94,7 +94,9 @@ class GeneratorObservation(Transform):
         self._image = next_tensordict.get(self.out_keys[0]).clone()
         return next_tensordict
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
         states = tensordict_reset.get(self.in_keys[0])
         mask = tensordict.get("_reset", None) if tensordict is not None else None
         if self._image is None or mask is None or self._image.shape[0] != states.shape[0]:

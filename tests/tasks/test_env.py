@@ -75,7 +75,9 @@ def test_generator_checks():
     with pytest.raises(ValueError, match="makes images"):
         make_task_env(task, 1, obs="generator", generator=wrong)
     with pytest.raises(ValueError, match="does not accept"):
-        make_task_env(task, 1, obs="generator", generator=MLPGenerator(3, 2, task.image_shape, (8,)))
+        make_task_env(
+            task, 1, obs="generator", generator=MLPGenerator(3, 2, task.image_shape, (8,))
+        )
     with pytest.raises(TypeError, match="generator module"):
         GeneratorObservation(_generator(task), task)
 
