@@ -26,7 +26,7 @@ from spvt_rl.artifacts.assumption1 import publish_assumption1
 from spvt_rl.artifacts.dataset import publish_dataset
 from spvt_rl.artifacts.generator import publish_generator
 from spvt_rl.config import hydra_command, with_values
-from spvt_rl.reports.pipeline import write_report
+from spvt_rl.reports.pipeline import RunFacts, write_report
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.rollout import has_camera
 from spvt_rl.verify.states import StateSelection, split_initial_states
@@ -107,7 +107,9 @@ def run(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         for name, seconds in clock.seconds.items():
             writer.writerow([name, f"{seconds:.1f}"])
         writer.writerow(["total", f"{total:.1f}"])
-    report = write_report(out_dir, cfg, task, clock.seconds, total, spv_source, obs)
+    report = write_report(
+        out_dir, RunFacts.from_config(cfg), task, clock.seconds, total, spv_source, obs
+    )
     log.info(f"pipeline: {total:.1f} s; report {report}")
     return {"seconds": clock.seconds, "total_seconds": total, "report": str(report)}
 

@@ -147,3 +147,38 @@ def test_project_imports_sit_at_the_top(path):
                 )
             ]
     assert not hidden, f"{module_name(path)}: move these imports to the top: {hidden}"
+
+
+#: the packages below `artifacts/` take typed settings objects, never a config: the config
+#: becomes objects in `artifacts/` (stages, `build_trainer`), `workflows/` and the entry points
+CONFIG_FREE = ("dynamics", "bounds", "models", "tasks", "data", "verify", "objectives",
+               "trainers", "reports")  # fmt: skip
+CONFIG_PACKAGES = ("omegaconf", "hydra")
+
+
+def config_free_paths() -> list[Path]:
+    """Every module of a CONFIG_FREE package (`spvt_rl.<package>.*`), entry points aside."""
+    parts = {p: p.relative_to(PACKAGE).parts for p in modules()}
+    return [
+        p
+        for p, part in parts.items()
+        if len(part) > 1 and part[0] in CONFIG_FREE and module_name(p) not in ENTRY_POINTS
+    ]
+
+
+@pytest.mark.parametrize("path", config_free_paths(), ids=module_name)
+def test_lower_layers_take_no_config(path):
+    module = module_name(path)
+    bad = [
+        f"line {line}: {name}"
+        for name, line in imported_modules(path.read_text(), module)
+        if name.split(".")[0] in CONFIG_PACKAGES
+    ]
+    assert not bad, f"{module} reads a config ({bad}); take a typed settings object instead"
+
+
+def test_the_config_check_sees_omegaconf_and_hydra_imports():
+    source = "from omegaconf import DictConfig\nimport hydra\n"
+    found = {name.split(".")[0] for name, _ in imported_modules(source, "spvt_rl.trainers.x")}
+    assert set(CONFIG_PACKAGES) <= found
+    assert any(module_name(p) == "spvt_rl.trainers.supervised" for p in config_free_paths())

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from spvt_rl.config import compose
-from spvt_rl.reports.pipeline import REPORT_FILE, write_report
+from spvt_rl.reports.pipeline import REPORT_FILE, RunFacts, write_report
 from spvt_rl.tasks import make_task
 from spvt_rl.verify.report import ControllerSPV, write_spv_report
 
@@ -20,7 +20,7 @@ def test_falsified_column_is_headed_as_a_lower_bound_on_the_unsafe_share(tmp_pat
     first_unsafe = np.array([-1, -1, 4, 0])
     results = {"anchor": ControllerSPV(steps, first_unsafe, {"reach": 0.0})}
     write_spv_report(tmp_path / "verify", results, 10, 0.05, {"task": task.name}, title="t")
-    write_report(tmp_path, cfg, task, {}, 0.0, "test states", "camera")
+    write_report(tmp_path, RunFacts.from_config(cfg), task, {}, 0.0, "test states", "camera")
     text = (tmp_path / REPORT_FILE).read_text()
     header = next(line for line in text.splitlines() if line.startswith("| controller | K |"))
     assert header.endswith("falsified fraction (lower bound on the unsafe share) |"), header

@@ -27,6 +27,7 @@ import torch
 from omegaconf import DictConfig
 from torch import Tensor, nn
 
+from spvt_rl.artifacts.dataset import dataset_key, ensure_dataset, imitation_data_config
 from spvt_rl.artifacts.generator import ensure_generator, generator_stage
 from spvt_rl.artifacts.run_copy import copy_into_run
 from spvt_rl.config import sibling_config, to_container
@@ -51,6 +52,7 @@ from spvt_rl.tasks.env import make_task_env
 from spvt_rl.tasks.rollout import closed_loop_rollout
 from spvt_rl.trainers.imitation import ImitationSettings, ImitationTrainer
 from spvt_rl.trainers.ppo_anchor import PPOSettings, train_ppo_anchor
+from spvt_rl.trainers.settings import settings_from
 
 log = logging.getLogger(__name__)
 
@@ -110,7 +112,7 @@ def anchor_stage(cfg: DictConfig) -> Stage:
     if method == "imitation":
         parts += [
             {k: pre[k] for k in _IMITATION_KEYS},
-            ds.dataset_key(ds.imitation_data_config(cfg)),
+            dataset_key(imitation_data_config(cfg)),
         ]
         source = _source_config(cfg)
         parts.append(anchor_stage(source).key if source is not None else None)
@@ -186,12 +188,12 @@ def _build_anchor(cfg: DictConfig, out: Path, resume: Path, log_dir: Path) -> No
 
 
 def _train_imitation(cfg, task, controller, rng, logger, resume, device):
-    data_cfg = ds.imitation_data_config(cfg)
-    images, states = ds.dataset_tensors(ds.ensure_dataset(data_cfg))
+    data_cfg = imitation_data_config(cfg)
+    images, states = ds.dataset_tensors(ensure_dataset(data_cfg))
     targets = task.expert_output(states.float())
     if targets.ndim == 1:
         targets = targets.unsqueeze(1)
-    settings = ImitationSettings.from_mapping(to_container(cfg.pretrain))
+    settings = settings_from(ImitationSettings, to_container(cfg.pretrain))
     source = _source_config(cfg)
     if source is not None:
         src_dir = anchor_artifact(source)
@@ -230,7 +232,7 @@ def _train_imitation(cfg, task, controller, rng, logger, resume, device):
         "latent_width": float(penalty.width(controller).detach()) if penalty is not None else None,
         "n_pairs": n,
         "n_val": int(n_val),
-        "dataset_key": ds.dataset_key(data_cfg),
+        "dataset_key": dataset_key(data_cfg),
         "expert_output_std": float(targets.std()),
         "val_mse": history[-1].get("val_mse") if history else None,
         "train_mse": history[-1].get("train_mse") if history else None,
@@ -271,7 +273,7 @@ def _latent_width_penalty(cfg: DictConfig, task: Task) -> LatentWidthPenalty | N
 
 def _train_ppo(cfg, task, controller, rng, logger, resume, device):
     ppo = to_container(cfg.pretrain.ppo)
-    settings = PPOSettings.from_mapping(ppo)
+    settings = settings_from(PPOSettings, ppo)
     obs = str(ppo.get("obs", "camera"))
     generator = None
     if obs == "generator":

@@ -28,6 +28,7 @@ import torch
 from omegaconf import DictConfig
 from torch import Tensor, nn
 
+from spvt_rl.artifacts.dataset import dataset_key, ensure_dataset
 from spvt_rl.artifacts.run_copy import copy_into_run
 from spvt_rl.config import sibling_config, to_container
 from spvt_rl.data import dataset as ds
@@ -43,6 +44,7 @@ from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.diffusion import DiffusionSettings, fit_diffusion, heldout_sample_metrics
 from spvt_rl.trainers.gan import CGANTrainer, GANSettings, heldout_metrics
+from spvt_rl.trainers.settings import settings_from
 
 log = logging.getLogger(__name__)
 
@@ -86,9 +88,9 @@ def load_generator_data(cfg: DictConfig, task: Task) -> dict[str, Any]:
 
     Returns {"key", "images", "states", "train_index", "heldout_index"} (CPU tensors).
     """
-    data = ds.ensure_dataset(cfg)
+    data = ensure_dataset(cfg)
     images, states = ds.dataset_tensors(data)
-    key = ds.dataset_key(cfg)
+    key = dataset_key(cfg)
     n = images.shape[0]
     if images.shape[1:] != tuple(task.image_shape):
         raise ValueError(
@@ -191,7 +193,7 @@ def generator_stage(cfg: DictConfig, latent_dim: int | None = None) -> Stage:
         cfg.home,
         task.name,
         "generator",
-        ds.dataset_key(cfg),
+        dataset_key(cfg),
         task_key(cfg.task),
         # not the preset sizes (`quick`) or the anchor recipe that goes with it (`anchor`)
         {k: v for k, v in to_container(cfg.generator).items() if k not in _NOT_GENERATOR_KEYS},
@@ -261,7 +263,7 @@ def _build_generator(
         return
     t0 = time.perf_counter()
     task, device, rng, data, dim = _stage_inputs(cfg, latent_dim)
-    settings = GANSettings.from_mapping(to_container(cfg.gan))
+    settings = settings_from(GANSettings, to_container(cfg.gan))
     images, conditions = data["images"].float(), task.condition(data["states"].float())
     tr, ho = data["train_index"], data["heldout_index"]
 
@@ -376,7 +378,7 @@ def _build_diffusion_generator(cfg: DictConfig, out: Path, latent_dim: int | Non
     x_tr, c_tr = images[tr].to(device), conditions[tr].to(device)
     x_ho, c_ho = images[ho].to(device), conditions[ho].to(device)
     history = fit_diffusion(
-        generator, x_tr, c_tr, float(task.latent_bound), DiffusionSettings.from_gan(cfg.gan),
+        generator, x_tr, c_tr, float(task.latent_bound), settings_from(DiffusionSettings, to_container(cfg.gan)),
         rng, val_images=x_ho, val_conditions=c_ho, progress=bool(cfg.gan.progress),
     )  # fmt: skip
     generator.eval()

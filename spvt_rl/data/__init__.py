@@ -3,9 +3,7 @@
 from spvt_rl.data.dataset import (
     DatasetError,
     ImageStateDataset,
-    dataset_key,
     dataset_tensors,
-    ensure_dataset,
     load_dataset,
     train_heldout_split,
 )
@@ -13,9 +11,7 @@ from spvt_rl.data.dataset import (
 __all__ = [
     "DatasetError",
     "ImageStateDataset",
-    "dataset_key",
     "dataset_tensors",
-    "ensure_dataset",
     "load_dataset",
     "train_heldout_split",
 ]

@@ -7,12 +7,12 @@ from __future__ import annotations
 import json
 import os
 import platform
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig
 
 from spvt_rl import atomic
 from spvt_rl.tasks.base import Task
@@ -26,6 +26,30 @@ from spvt_rl.verify.report import (
 
 STAGES = ("collect", "fit_generator", "invert", "pretrain", "train", "verify", "evaluate")
 REPORT_FILE = "report.md"
+
+
+@dataclass(frozen=True)
+class RunFacts:
+    """What the report says about the run's settings (from the validated run config)."""
+
+    preset: str
+    seed: int
+    device: str
+    bound_method: str
+    n: int
+    k_max: int
+    delta: float
+    image_eps: Any
+    home: str
+
+    @classmethod
+    def from_config(cls, cfg: Any) -> RunFacts:
+        return cls(
+            preset=str(cfg.get("preset_name", "custom")), seed=int(cfg.seed),
+            device=str(cfg.device), bound_method=str(cfg.bounds.method), n=int(cfg.verify.n),
+            k_max=int(cfg.verify.k_max), delta=float(cfg.verify.delta),
+            image_eps=cfg.verify.image_eps, home=str(cfg.home),
+        )  # fmt: skip
 
 
 def _read_json(path: Path) -> dict[str, Any] | None:
@@ -60,7 +84,7 @@ def _fmt(value: Any, digits: int = 3) -> str:
 
 def write_report(
     out_dir: Path,
-    cfg: DictConfig,
+    run: RunFacts,
     task: Task,
     seconds: dict[str, float],
     total: float,
@@ -71,16 +95,16 @@ def write_report(
     now = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     machine = (
         f"{platform.machine()}, {os.cpu_count()} CPU cores, torch {torch.__version__}, "
-        f"{torch.get_num_threads()} threads, device {cfg.device}"
+        f"{torch.get_num_threads()} threads, device {run.device}"
     )
     lines = [
         f"# spvt-rl pipeline report: {task.name}",
         "",
-        f"- preset: `{cfg.get('preset_name', 'custom')}`, seed {cfg.seed}, {now}",
+        f"- preset: `{run.preset}`, seed {run.seed}, {now}",
         f"- machine: {machine}",
         f"- total wall time: {total / 60:.1f} min ({total:.0f} s)",
-        f"- verifier: `{cfg.bounds.method}`, N = {cfg.verify.n}, K up to {cfg.verify.k_max}, "
-        f"delta = {cfg.verify.delta}; SPV states: {spv_source}",
+        f"- verifier: `{run.bound_method}`, N = {run.n}, K up to {run.k_max}, "
+        f"delta = {run.delta}; SPV states: {spv_source}",
         "",
     ]
 
@@ -125,7 +149,7 @@ def write_report(
             f"{_fmt(a1.get('linf_q50'))} | {_fmt(a1.get('linf_q95'))} | "
             f"{_fmt(a1.get('epsilon_linf'))} |",
             "",
-            f"Verification used `verify.image_eps = {cfg.verify.image_eps}` (`auto` reads the "
+            f"Verification used `verify.image_eps = {run.image_eps}` (`auto` reads the "
             "epsilon above).",
             "",
         ]
@@ -202,7 +226,7 @@ def write_report(
     lines += [f"| **total** | **{total:.1f}** |", ""]
     lines += [
         "Stages reuse the cache under "
-        f"`{cfg.home}`; a stage that found its artifact there took only the time to load it.",
+        f"`{run.home}`; a stage that found its artifact there took only the time to load it.",
         "",
     ]
     path = out_dir / REPORT_FILE

@@ -13,11 +13,11 @@ import copy
 import math
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
-from omegaconf import DictConfig
 from tensordict import TensorDictBase
 from torch import nn
 from tqdm.auto import tqdm
@@ -149,20 +149,53 @@ class CollectorLoop(Resumable):
         return self.controller.eval()
 
 
+@dataclass(frozen=True, kw_only=True)
+class LoopSettings:
+    """What every baseline's collector loop reads: the env-step budget, the envs, the
+    optimiser and the critics (`conf/trainer/<kind>.yaml` and `train:`)."""
+
+    TRAINER: ClassVar[str] = "this trainer"
+
+    total_steps: int
+    frames_per_batch: int
+    lr: float
+    actor_lr: float
+    gamma: float
+    init_scale: float
+    max_grad_norm: float
+    critic_hidden: tuple[int, ...]
+    num_envs: int
+    obs: str
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.frames_per_batch < 1 or self.total_steps < self.frames_per_batch:
+            raise ValueError(
+                f"{self.TRAINER} needs train.frames_per_batch >= 1 and train.total_steps >= "
+                f"frames_per_batch (got {self.frames_per_batch}, {self.total_steps})"
+            )
+        if self.obs not in ("camera", "generator"):
+            raise ValueError(f"trainer.obs must be camera or generator, got {self.obs!r}")
+
+    @property
+    def batches(self) -> int:
+        return self.total_steps // self.frames_per_batch
+
+
 class BaselineLoop(CollectorLoop):
-    """A baseline trainer built from `cfg` alone (`SETTINGS.from_config(cfg)`: settings with
-    `batches`, `frames_per_batch`, `num_envs`, `obs`, `progress`). The constructor keeps the
+    """A baseline trainer on its `SETTINGS` (a `LoopSettings`; `artifacts.trainer` builds them
+    from the config). The constructor keeps the
     common pieces: a trainable copy of the anchor as `controller`, a seeded `rng`, the loop's
     sizes; then `build()`, the subclass's networks, loss and optimiser."""
 
-    SETTINGS: Any
+    SETTINGS: type[LoopSettings]
 
     def __init__(
         self,
         task: Task,
         generator: nn.Module,
         anchor: nn.Module,
-        settings: Any,
+        settings: LoopSettings,
         *,
         seed: int = 0,
         checkpoint: Path | None = None,
@@ -188,13 +221,3 @@ class BaselineLoop(CollectorLoop):
     def build(self) -> None:
         """The subclass's networks, loss and optimiser."""
         raise NotImplementedError
-
-    @classmethod
-    def from_config(
-        cls, cfg: DictConfig, task: Task, generator: nn.Module, anchor: nn.Module, *,
-        seed: int, checkpoint: Path | None, logger: Any,
-    ) -> BaselineLoop:  # fmt: skip
-        return cls(
-            task, generator, anchor, cls.SETTINGS.from_config(cfg), seed=seed,
-            checkpoint=checkpoint, logger=logger, device=str(cfg.device),
-        )  # fmt: skip

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 from torch import Tensor
@@ -30,15 +29,9 @@ class DiffusionSettings:
     lr_min: float
     min_steps: int = 0
 
-    @classmethod
-    def from_gan(cls, gan: Any) -> DiffusionSettings:
-        s = cls(
-            epochs=int(gan.epochs), batch_size=int(gan.batch_size), lr=float(gan.lr),
-            lr_min=float(gan.lr_min), min_steps=int(gan.min_steps),
-        )  # fmt: skip
-        if s.epochs < 1 or s.batch_size < 1 or s.lr <= 0:
-            raise ValueError(f"diffusion training needs epochs, batch_size, lr > 0, got {s}")
-        return s
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0:
+            raise ValueError(f"diffusion training needs epochs, batch_size, lr > 0, got {self}")
 
 
 def denoise_loss(

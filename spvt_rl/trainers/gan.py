@@ -31,7 +31,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -66,20 +66,15 @@ class GANSettings:
     reconstruction: str = "encoder"  # encoder: L1 on g(s, E(o, s)) | random_z: L1 on g(s, z~U)
     latent_range_weight: float = 0.0  # additive generators: x the mean pixel range of W z
 
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> GANSettings:
-        """Pick this dataclass's fields out of a config mapping (other keys are ignored)."""
-        names = {f.name for f in fields(cls)}
-        settings = cls(**{k: values[k] for k in names if k in values})
-        if settings.loss not in ("bce", "hinge"):
-            raise ValueError(f"gan.loss must be 'bce' or 'hinge', got {settings.loss!r}")
-        if settings.reconstruction not in ("encoder", "random_z"):
+    def __post_init__(self) -> None:
+        if self.loss not in ("bce", "hinge"):
+            raise ValueError(f"gan.loss must be 'bce' or 'hinge', got {self.loss!r}")
+        if self.reconstruction not in ("encoder", "random_z"):
             raise ValueError(
-                f"gan.reconstruction must be 'encoder' or 'random_z', got {settings.reconstruction!r}"
+                f"gan.reconstruction must be 'encoder' or 'random_z', got {self.reconstruction!r}"
             )
-        if settings.epochs < 0 or settings.batch_size < 1 or settings.min_steps < 0:
+        if self.epochs < 0 or self.batch_size < 1 or self.min_steps < 0:
             raise ValueError("gan.epochs, gan.min_steps must be >= 0 and gan.batch_size >= 1")
-        return settings
 
 
 def latent_pixel_range(generator: nn.Module, latent_bound: float) -> Tensor:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,15 +34,11 @@ class ImitationSettings:
     weight_decay: float = 0.0
     val_fraction: float = 0.1
 
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> ImitationSettings:
-        names = {f.name for f in fields(cls)}
-        settings = cls(**{k: values[k] for k in names if k in values})
-        if settings.epochs < 0 or settings.batch_size < 1:
+    def __post_init__(self) -> None:
+        if self.epochs < 0 or self.batch_size < 1:
             raise ValueError("imitation epochs must be >= 0 and batch_size >= 1")
-        if not 0.0 <= settings.val_fraction < 1.0:
-            raise ValueError(f"val_fraction must be in [0, 1), got {settings.val_fraction}")
-        return settings
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
 
 
 class ImitationTrainer:

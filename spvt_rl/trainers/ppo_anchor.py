@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, fields
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -46,19 +46,12 @@ class PPOSettings:
     max_grad_norm: float = 0.5
     critic_hidden: tuple[int, ...] = (256, 256)
 
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> PPOSettings:
-        names = {f.name for f in fields(cls)}
-        kw = {k: values[k] for k in names if k in values}
-        if "critic_hidden" in kw:
-            kw["critic_hidden"] = tuple(int(h) for h in kw["critic_hidden"])
-        s = cls(**kw)
-        if s.frames_per_batch < 1 or s.total_frames < s.frames_per_batch:
+    def __post_init__(self) -> None:
+        if self.frames_per_batch < 1 or self.total_frames < self.frames_per_batch:
             raise ValueError(
                 "ppo needs frames_per_batch >= 1 and total_frames >= frames_per_batch "
-                f"(got {s.frames_per_batch}, {s.total_frames})"
+                f"(got {self.frames_per_batch}, {self.total_frames})"
             )
-        return s
 
 
 def train_ppo_anchor(

@@ -18,18 +18,15 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
-from spvt_rl.config import to_container
 from spvt_rl.objectives import SafetyLoss
-from spvt_rl.runtime import derived_seed
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.collector_loop import CollectorLoop
 from spvt_rl.trainers.curriculum import Curriculum
@@ -65,23 +62,16 @@ class PPOSafetySettings:
     coupled_step: bool = True
     progress: bool = True
 
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> PPOSafetySettings:
-        names = {f.name for f in fields(cls)}
-        kw = {k: values[k] for k in names if k in values and values[k] is not None}
-        if "critic_hidden" in kw:
-            kw["critic_hidden"] = tuple(int(h) for h in kw["critic_hidden"])
-        s = cls(**kw)
-        if s.frames_per_batch < 1 or s.total_steps < s.frames_per_batch:
+    def __post_init__(self) -> None:
+        if self.frames_per_batch < 1 or self.total_steps < self.frames_per_batch:
             raise ValueError(
                 "PPO + safety needs frames_per_batch >= 1 and total_steps >= frames_per_batch "
-                f"(got {s.frames_per_batch}, {s.total_steps})"
+                f"(got {self.frames_per_batch}, {self.total_steps})"
             )
-        if s.obs not in ("camera", "generator"):
-            raise ValueError(f"trainer.obs must be camera or generator, got {s.obs!r}")
-        if s.safety_batch_size < 1 or s.minibatch_size < 1 or s.ppo_epochs < 1:
+        if self.obs not in ("camera", "generator"):
+            raise ValueError(f"trainer.obs must be camera or generator, got {self.obs!r}")
+        if self.safety_batch_size < 1 or self.minibatch_size < 1 or self.ppo_epochs < 1:
             raise ValueError("safety_batch_size, minibatch_size and ppo_epochs must be >= 1")
-        return s
 
     @property
     def updates(self) -> int:
@@ -144,32 +134,6 @@ class PPOSafetySPVT(CollectorLoop):
         self.total_batches, self.frames_per_batch = s.updates, s.frames_per_batch
         self.num_envs, self.obs, self.progress = s.num_envs, s.obs, s.progress
         self.init_loop()
-
-    @classmethod
-    def from_config(
-        cls,
-        cfg: DictConfig,
-        task: Task,
-        generator: nn.Module,
-        anchor: nn.Module,
-        draw: StateDraw,
-        *,
-        checkpoint: Path | None,
-        logger: Any,
-        image_eps: float,
-        bound_options: Mapping[str, Any] | None,
-    ) -> PPOSafetySPVT:
-        values: dict[str, Any] = {}
-        for section in ("trainer", "train", "loss"):
-            values.update(to_container(cfg.get(section)) or {})
-        settings = PPOSafetySettings.from_mapping({**values, "image_eps": image_eps})
-        curriculum = Curriculum.from_config(to_container(cfg.curriculum), total=settings.updates)
-        return cls(
-            task, generator, anchor, settings,
-            AdaptiveSettings.from_mapping(to_container(cfg.adaptive)), curriculum, draw,
-            seed=derived_seed(int(cfg.seed), "spvt-ppo"), checkpoint=checkpoint, logger=logger,
-            bound_options=bound_options, device=str(cfg.device),
-        )  # fmt: skip
 
     # ---- bookkeeping -------------------------------------------------------------------------
     def describe(self) -> str:

@@ -14,17 +14,16 @@ above `cost_limit`. The actor starts from the anchor, like SPVT.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
-from omegaconf import DictConfig
 from tensordict import TensorDictBase
 from torch import nn
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives.value import GAE
 
 from spvt_rl.objectives.respo import RESPOLoss, reach_targets
-from spvt_rl.trainers.collector_loop import BaselineLoop
+from spvt_rl.trainers.collector_loop import BaselineLoop, LoopSettings
 from spvt_rl.trainers.ppo_common import (
     PPOModules,
     actor_critic_adam,
@@ -35,64 +34,29 @@ from spvt_rl.trainers.ppo_common import (
 COST_KEY = "cost"
 
 
-@dataclass(frozen=True)
-class RESPOSettings:
+@dataclass(frozen=True, kw_only=True)
+class RESPOSettings(LoopSettings):
     """Hyperparameters (`conf/trainer/respo.yaml` names their sources)."""
 
-    total_steps: int
-    frames_per_batch: int
+    TRAINER: ClassVar[str] = "RESPO"
+
     ppo_epochs: int
     minibatch_size: int
-    lr: float
-    actor_lr: float
     critic_warmup_updates: int
     clip_epsilon: float
     gae_lambda: float
-    gamma: float
     reach_gamma: float
     entropy_coeff: float
     critic_coeff: float
-    init_scale: float
-    max_grad_norm: float
-    critic_hidden: tuple[int, ...]
-    num_envs: int
-    obs: str
     lagrange_init: float
     lagrange_lr: float
     lagrange_max: float
     cost_limit: float
-    progress: bool = True
 
-    @classmethod
-    def from_config(cls, cfg: DictConfig) -> RESPOSettings:
-        t, tr = cfg.trainer, cfg.train
-        s = cls(
-            total_steps=int(tr.total_steps), frames_per_batch=int(tr.frames_per_batch),
-            ppo_epochs=int(tr.ppo_epochs), minibatch_size=int(tr.minibatch_size),
-            lr=float(t.lr), actor_lr=float(t.actor_lr),
-            critic_warmup_updates=int(t.critic_warmup_updates), clip_epsilon=float(t.clip_epsilon), gae_lambda=float(t.gae_lambda),
-            gamma=float(t.gamma), reach_gamma=float(t.reach_gamma),
-            entropy_coeff=float(t.entropy_coeff), critic_coeff=float(t.critic_coeff),
-            init_scale=float(t.init_scale), max_grad_norm=float(t.max_grad_norm),
-            critic_hidden=tuple(int(h) for h in t.critic_hidden), num_envs=int(t.num_envs),
-            obs=str(t.obs), lagrange_init=float(t.lagrange.init), lagrange_lr=float(t.lagrange.lr),
-            lagrange_max=float(t.lagrange.max), cost_limit=float(t.cost_limit),
-            progress=bool(tr.progress),
-        )  # fmt: skip
-        if s.frames_per_batch < 1 or s.total_steps < s.frames_per_batch:
-            raise ValueError(
-                "RESPO needs train.frames_per_batch >= 1 and train.total_steps >= "
-                f"frames_per_batch (got {s.frames_per_batch}, {s.total_steps})"
-            )
-        if s.obs not in ("camera", "generator"):
-            raise ValueError(f"trainer.obs must be camera or generator, got {s.obs!r}")
-        if not 0.0 < s.reach_gamma <= 1.0:
-            raise ValueError(f"trainer.reach_gamma must be in (0, 1], got {s.reach_gamma}")
-        return s
-
-    @property
-    def batches(self) -> int:
-        return self.total_steps // self.frames_per_batch
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 0.0 < self.reach_gamma <= 1.0:
+            raise ValueError(f"trainer.reach_gamma must be in (0, 1], got {self.reach_gamma}")
 
 
 def _state_mlp(in_dim: int, hidden: tuple[int, ...]) -> MLP:

@@ -22,10 +22,9 @@ The actor starts from the anchor, like SPVT, and trains for `train.total_steps` 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
-from omegaconf import DictConfig
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import Bounded, LazyTensorStorage, ReplayBuffer
@@ -34,67 +33,33 @@ from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from spvt_rl.tasks.cbf import PathFollowingCBF
-from spvt_rl.trainers.collector_loop import BaselineLoop
+from spvt_rl.trainers.collector_loop import BaselineLoop, LoopSettings
 from spvt_rl.trainers.ppo_common import actor_critic_adam, loss_total, make_actor
 
 
-@dataclass(frozen=True)
-class SACRCBFSettings:
+@dataclass(frozen=True, kw_only=True)
+class SACRCBFSettings(LoopSettings):
     """Hyperparameters (`conf/trainer/sac_rcbf.yaml` names their sources)."""
 
-    total_steps: int
-    frames_per_batch: int
+    TRAINER: ClassVar[str] = "SAC-RCBF"
+
     updates_per_batch: int
     batch_size: int
     buffer_size: int
-    lr: float
-    actor_lr: float
     critic_warmup_batches: int
-    gamma: float
     tau: float
     alpha_init: float
-    init_scale: float
-    critic_hidden: tuple[int, ...]
-    num_envs: int
-    obs: str
-    max_grad_norm: float
     cbf_gamma: float
     cbf_lookahead_s: float
     cbf_margin: float
     distill_weight: float
-    progress: bool = True
 
-    @classmethod
-    def from_config(cls, cfg: DictConfig) -> SACRCBFSettings:
-        t, tr = cfg.trainer, cfg.train
-        s = cls(
-            total_steps=int(tr.total_steps), frames_per_batch=int(tr.frames_per_batch),
-            updates_per_batch=int(t.updates_per_batch), batch_size=int(t.batch_size),
-            buffer_size=int(t.buffer_size), lr=float(t.lr), actor_lr=float(t.actor_lr),
-            critic_warmup_batches=int(t.critic_warmup_batches), gamma=float(t.gamma),
-            tau=float(t.tau), alpha_init=float(t.alpha_init), init_scale=float(t.init_scale),
-            critic_hidden=tuple(int(h) for h in t.critic_hidden), num_envs=int(t.num_envs),
-            obs=str(t.obs), max_grad_norm=float(t.max_grad_norm),
-            cbf_gamma=float(t.cbf.gamma), cbf_lookahead_s=float(t.cbf.lookahead_s),
-            cbf_margin=float(t.cbf.margin), distill_weight=float(t.distill_weight),
-            progress=bool(tr.progress),
-        )  # fmt: skip
-        if s.frames_per_batch < 1 or s.total_steps < s.frames_per_batch:
-            raise ValueError(
-                "SAC-RCBF needs train.frames_per_batch >= 1 and train.total_steps >= "
-                f"frames_per_batch (got {s.frames_per_batch}, {s.total_steps})"
-            )
-        if s.obs not in ("camera", "generator"):
-            raise ValueError(f"trainer.obs must be camera or generator, got {s.obs!r}")
-        if s.updates_per_batch < 1 or s.batch_size < 1 or s.distill_weight < 0:
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.updates_per_batch < 1 or self.batch_size < 1 or self.distill_weight < 0:
             raise ValueError(
                 "trainer.updates_per_batch and batch_size must be >= 1, distill_weight >= 0"
             )
-        return s
-
-    @property
-    def batches(self) -> int:
-        return self.total_steps // self.frames_per_batch
 
 
 class CBFQValue(nn.Module):

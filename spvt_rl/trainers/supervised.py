@@ -17,7 +17,7 @@ from __future__ import annotations
 import copy
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -60,23 +60,19 @@ class SupervisedSettings:
     project_latent: bool = False
     progress: bool = True
 
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> SupervisedSettings:
-        names = {f.name for f in fields(cls)}
-        s = cls(**{k: values[k] for k in names if k in values and values[k] is not None})
-        if s.epochs < 1 or s.batch_size < 1:
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1:
             raise ValueError(
-                f"need epochs >= 1 and batch_size >= 1, got {s.epochs}, {s.batch_size}"
+                f"need epochs >= 1 and batch_size >= 1, got {self.epochs}, {self.batch_size}"
             )
-        if s.lr <= 0 or s.lr_final < 0:
-            raise ValueError(f"learning rates must be positive, got {s.lr} -> {s.lr_final}")
-        if s.lambda_perf < 0 or s.lambda_safety < 0:
+        if self.lr <= 0 or self.lr_final < 0:
+            raise ValueError(f"learning rates must be positive, got {self.lr} -> {self.lr_final}")
+        if self.lambda_perf < 0 or self.lambda_safety < 0:
             raise ValueError("lambda_perf and lambda_safety must be >= 0")
-        if s.perf_images not in PERF_IMAGES:
+        if self.perf_images not in PERF_IMAGES:
             raise ValueError(
-                f"loss.perf_images must be one of {PERF_IMAGES}, got {s.perf_images!r}"
+                f"loss.perf_images must be one of {PERF_IMAGES}, got {self.perf_images!r}"
             )
-        return s
 
 
 @dataclass
@@ -95,11 +91,6 @@ class AdaptiveSettings:
     perf_floor: float = 1e-3
     warmup_epochs: int = 1
     hard_fraction: float = 0.1
-
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> AdaptiveSettings:
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: values[k] for k in names if k in values and values[k] is not None})
 
     def build(self, draw: StateDraw, generator: torch.Generator, threshold: float):
         """The `AdaptiveTrainingSet`; the p rule uses `threshold` as performance target."""

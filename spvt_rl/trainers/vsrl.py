@@ -21,7 +21,6 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from omegaconf import DictConfig
 from torch import nn
 
 from spvt_rl.models.whole_input import WholeInputImage
@@ -91,17 +90,6 @@ class VSRLTrainer(SupervisedSPVT):
             weight=settings.lambda_safety, bound_options=bound_options,
             skip_saturated=False, coupled=settings.coupled_step,
         )  # fmt: skip  # over the whole input the box starts saturated: its gradient is the signal
-
-    @classmethod
-    def from_config(
-        cls, cfg: DictConfig, task: Task, generator: nn.Module, anchor: nn.Module,
-        settings: SupervisedSettings, adaptive: AdaptiveSettings, curriculum: Curriculum,
-        draw: StateDraw, **kwargs: Any,
-    ) -> VSRLTrainer:  # fmt: skip
-        return cls(
-            task, generator, anchor, settings, adaptive, curriculum, draw,
-            max_input_dim=int(cfg.trainer.max_input_dim), **kwargs,
-        )  # fmt: skip
 
     def describe(self) -> str:
         return f"VSRL (whole input region [-1, 1]^{self.whole_task.latent_dim}): " + (

@@ -38,6 +38,7 @@ from spvt_rl.artifacts.models import (
     resolve_image_eps,
     save_controller,
 )
+from spvt_rl.artifacts.trainer import build_trainer
 from spvt_rl.artifacts.training import checkpoint_path, resolve_resume
 from spvt_rl.config import override_arg, to_container
 from spvt_rl.loggers import close_logger, make_logger
@@ -46,7 +47,6 @@ from spvt_rl.runtime import resolve_device, resolve_dtype, seed_everything
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.checks import generator_reward, imitation_error
-from spvt_rl.trainers.factory import build_trainer
 from spvt_rl.verify.spv import reach_options, run_spv
 from spvt_rl.verify.states import StateSelection, split_initial_states
 

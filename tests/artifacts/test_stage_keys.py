@@ -9,10 +9,10 @@ from torch import nn
 
 from spvt_rl.artifacts import anchor as anchor_module
 from spvt_rl.artifacts.anchor import anchor_stage
+from spvt_rl.artifacts.dataset import dataset_stage
 from spvt_rl.artifacts.generator import generator_stage
 from spvt_rl.artifacts.training import checkpoint_path
 from spvt_rl.config import compose
-from spvt_rl.data.dataset import dataset_stage
 from spvt_rl.tasks import make_task
 
 CASES = [

@@ -10,11 +10,11 @@ import pytest
 import torch
 
 from spvt_rl.artifacts.models import load_models
+from spvt_rl.artifacts.trainer import build_trainer
 from spvt_rl.config import compose
 from spvt_rl.models.checkpoint import load_module
 from spvt_rl.tasks import make_task
 from spvt_rl.trainers.checks import TrainingInfeasible
-from spvt_rl.trainers.factory import build_trainer
 from spvt_rl.verify.falsify import check_disjoint, falsify
 from spvt_rl.verify.reach import reach
 from spvt_rl.workflows.train import CONTROLLER_FILE, run_training

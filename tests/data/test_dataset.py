@@ -12,14 +12,13 @@ import torch
 from PIL import Image
 
 from spvt_rl import collect
+from spvt_rl.artifacts.dataset import dataset_key, ensure_dataset
 from spvt_rl.config import compose
 from spvt_rl.data.dataset import (
     DatasetError,
-    dataset_key,
     dataset_tensors,
     decode_images,
     encode_images,
-    ensure_dataset,
     import_folder,
     train_heldout_split,
 )

@@ -3,9 +3,9 @@
 
 from __future__ import annotations
 
+from spvt_rl.artifacts.trainer import perf_pairs
 from spvt_rl.config import compose
 from spvt_rl.tasks import make_task
-from spvt_rl.trainers.factory import perf_pairs
 from spvt_rl.trainers.supervised import SupervisedSettings
 
 

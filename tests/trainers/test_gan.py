@@ -95,7 +95,7 @@ def test_random_z_reconstruction_makes_the_generator_ignore_z():
         spreads[mode] = _latent_spread(trainer.generator, cond[:32])
     assert spreads["random_z"] < 0.6 * spreads["encoder"], spreads
     with pytest.raises(ValueError, match="reconstruction"):
-        GANSettings.from_mapping({"reconstruction": "median"})
+        GANSettings(reconstruction="median")
 
 
 def test_cgan_rejects_bad_data():

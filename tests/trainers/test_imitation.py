@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
+from spvt_rl.artifacts.dataset import ensure_dataset
 from spvt_rl.config import compose
-from spvt_rl.data.dataset import dataset_tensors, ensure_dataset
+from spvt_rl.data.dataset import dataset_tensors
 from spvt_rl.models.controller import MLPController
 from spvt_rl.tasks import make_task
 from spvt_rl.trainers.imitation import ImitationSettings, ImitationTrainer

@@ -9,6 +9,7 @@ from tensordict import TensorDict
 from spvt_rl.objectives import SafetyLoss
 from spvt_rl.trainers.ppo_common import loss_total, make_ppo_modules
 from spvt_rl.trainers.ppo_safety import PPOSafetySettings
+from spvt_rl.trainers.settings import settings_from
 from tests.objectives.tiny_task import TinyLaneTask, tiny_models
 
 
@@ -71,12 +72,17 @@ def test_safety_loss_and_clip_ppo_loss_step_together():
 
 
 def test_ppo_settings_validate_and_count_updates():
-    s = PPOSafetySettings.from_mapping({"total_steps": 100_000, "frames_per_batch": 1000})
+    s = PPOSafetySettings(total_steps=100_000, frames_per_batch=1000)
     assert s.updates == 100 and s.ppo_epochs == 20 and s.safety_batch_size == 32
     with pytest.raises(ValueError, match="frames_per_batch"):
-        PPOSafetySettings.from_mapping({"total_steps": 10, "frames_per_batch": 100})
+        PPOSafetySettings(total_steps=10, frames_per_batch=100)
     with pytest.raises(ValueError, match="obs"):
-        PPOSafetySettings.from_mapping({"obs": "lidar"})
+        PPOSafetySettings(obs="lidar")
+    # from config values: lists become the tuples the fields want, a wrong type is named
+    s = settings_from(PPOSafetySettings, {"critic_hidden": [8, 8], "lr": 1, "foo": 3})
+    assert s.critic_hidden == (8, 8) and s.lr == 1.0 and isinstance(s.lr, float)
+    with pytest.raises(TypeError, match=r"PPOSafetySettings\.ppo_epochs must be int"):
+        settings_from(PPOSafetySettings, {"ppo_epochs": "20"})
 
 
 def _ppo_trainer(tmp_path, **overrides):
@@ -91,7 +97,7 @@ def _ppo_trainer(tmp_path, **overrides):
         "safety_batch_size": 4, "num_envs": 4, "obs": "generator", "bounds": "crown",
         "critic_hidden": (8,), "progress": False, **overrides,
     }  # fmt: skip
-    settings = PPOSafetySettings.from_mapping(values)
+    settings = settings_from(PPOSafetySettings, values)
     adaptive = AdaptiveSettings(s0_size=32, capacity=8, warmup_epochs=1, hard_fraction=0.25)
     cur = Curriculum(total=settings.updates, k_start=2, k_end=4, ramp_fraction=1.0)
     return PPOSafetySPVT(

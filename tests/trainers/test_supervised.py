@@ -165,4 +165,4 @@ def test_perf_images_dataset_needs_the_pairs_and_checks_them(tmp_path):
     with pytest.raises(ValueError, match="NaN"):
         _dataset_trainer(tmp_path, (bad, states))
     with pytest.raises(ValueError, match="perf_images"):
-        SupervisedSettings.from_mapping({"perf_images": "camera"})
+        SupervisedSettings(perf_images="camera")
