@@ -88,7 +88,7 @@ def _typed(value: Any, hint: Any, where: str) -> Any:
         return tuple(_typed(v, item, where) for v in value)
     if hint is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
-    if isinstance(hint, type) and not isinstance(value, hint):
+    if origin is None and isinstance(hint, type) and not isinstance(value, hint):
         raise TypeError(f"{where} must be {hint.__name__}, got {value!r}")
     if hint is int and isinstance(value, bool):
         raise TypeError(f"{where} must be int, got {value!r}")
