@@ -4,7 +4,8 @@
 * `anchor`: the anchor controller (imitation or PPO);
 * `assumption1`: the Assumption-1 inversion summary stored beside a generator;
 * `training`: where SPVT training keeps its resumable checkpoints;
-* `dataset`: the dataset stage (key, build through `spvt_rl.data.dataset`, load) and its run-directory summary;
+* `dataset`: the dataset stage (key, build through `spvt_rl.data.dataset`, load) and its
+  run-directory summary;
 * `trainer`: the trainer a config asks for (`build_trainer`);
 * `models`: the generator, anchor and controllers a command works on (shipped, files or stages);
 * `run_copy`: the summary files a stage command copies into its run directory.

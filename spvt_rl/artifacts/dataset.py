@@ -50,7 +50,7 @@ def publish_dataset(cfg: DictConfig, out_dir: Path) -> Path:
     return data.path
 
 
-# ---- the stage: key, build, load ----------------------------------------------------------------------------
+# ---- the stage: key, build, load ---------------------------------------------------------
 def data_settings(cfg) -> dict[str, Any]:
     """The resolved `data` section, validated."""
     data = dict(to_container(cfg.data))

@@ -72,7 +72,12 @@ class SPVTEnv(EnvBase):
         self._make_specs()
         self._state = torch.zeros(self.num_envs, task.state_dim, device=self.device)
         self._steps = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
-        self._image = torch.zeros(self.num_envs, *task.image_shape, device=self.device)
+        # the camera's last frames (the state-only env has none)
+        self._image = (
+            torch.zeros(self.num_envs, *task.image_shape, device=self.device)
+            if self.camera is not None
+            else None
+        )
         self._omega = None
         self.rng = torch.Generator()
         self.set_seed(seed)

@@ -52,7 +52,8 @@ class GeneratorObservation(Transform):
         self._check_generator()
 
     def _check_generator(self) -> None:
-        """Fail at construction, with the shapes the task expects, on a generator that does not fit."""
+        """Fail at construction, naming the shapes the task expects, on a generator that does
+        not fit."""
         task = self.task
         probe = TensorDict(
             {
