@@ -1,7 +1,8 @@
 """The dynamics-only reach: sound boxes when every step may take any action in the range.
 
 What ANY controller gets from the task's interval dynamics (the controller-output range,
-`task.output_range`, at every step; state splitting applies). `spvt_rl.verify.vacuity` draws
+`task.output_range`, at every step; state splitting applies, with the same union of pieces as
+`spvt_rl.verify.reach`). `spvt_rl.verify.vacuity` draws
 the dynamics-only line from it, and `spvt_rl.verify.reach` stops bounding a state once the
 dynamics alone keep its box safe to the horizon.
 """
@@ -15,7 +16,13 @@ import torch
 from torch import Tensor
 
 from spvt_rl.tasks.base import Task
-from spvt_rl.verify.split import DEFAULT_MAX_PIECES, check_split, merge_pieces, split_boxes
+from spvt_rl.verify.split import (
+    DEFAULT_MAX_PIECES,
+    check_split,
+    merge_pieces,
+    regrid,
+    split_boxes,
+)
 
 
 @dataclass
@@ -36,15 +43,9 @@ def full_action_box(task: Task, n: int, like: Tensor) -> tuple[Tensor, Tensor]:
     return ones * float(low), ones * float(high)
 
 
-def dynamics_only_step(
-    task: Task, lo: Tensor, hi: Tensor, widths: Tensor | None, max_pieces: int
-) -> tuple[Tensor, Tensor]:
-    """Next state box under any action in the full range, on a grid of pieces when `widths`."""
-    if widths is None:
-        return task.step_bounds(lo, hi, *full_action_box(task, lo.shape[0], lo))
-    p_lo, p_hi, owner = split_boxes(lo, hi, widths, max_pieces)
-    n_lo, n_hi = task.step_bounds(p_lo, p_hi, *full_action_box(task, p_lo.shape[0], p_lo))
-    return merge_pieces(n_lo, n_hi, owner, lo.shape[0])
+def dynamics_only_step(task: Task, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tensor]:
+    """Next state boxes [B, n] under any action in the full range."""
+    return task.step_bounds(lo, hi, *full_action_box(task, lo.shape[0], lo))
 
 
 def safe_rows(task: Task, lo: Tensor, hi: Tensor) -> Tensor:
@@ -61,23 +62,37 @@ def dynamics_only_reach(
     split_widths: Sequence[float | None] | None = None,
     max_pieces: int = DEFAULT_MAX_PIECES,
 ) -> DynamicsOnlyReach:
-    """K steps of sound boxes from [s0_lo, s0_hi] with the action box the full range."""
+    """K steps of sound boxes from [s0_lo, s0_hi] with the action box the full range; with
+    `split_widths` each sample's set is a union of pieces as in `reach`."""
     widths = check_split(split_widths, task.state_dim, max_pieces)
     lo, hi = s0_lo, s0_hi
+    batch = lo.shape[0]
     active = safe_rows(task, lo, hi)
     steps = torch.where(active, 0, -1).to(torch.long)
     los, his = [lo], [hi]
+    rows = active.nonzero(as_tuple=True)[0]
+    if widths is None:
+        pieces = (lo[rows], hi[rows], rows)
+    else:
+        p_lo, p_hi, local = split_boxes(lo[rows], hi[rows], widths, max_pieces)
+        pieces = (p_lo, p_hi, rows[local])
     with torch.no_grad():
         for k in range(int(K)):
-            idx = active.nonzero(as_tuple=True)[0]
-            if idx.numel():
-                n_lo, n_hi = dynamics_only_step(
-                    task, lo.index_select(0, idx), hi.index_select(0, idx), widths, max_pieces
-                )
-                ok = safe_rows(task, n_lo, n_hi)
-                lo, hi = lo.index_copy(0, idx, n_lo), hi.index_copy(0, idx, n_hi)
+            p_lo, p_hi, owner = pieces
+            if owner.numel():
+                n_lo, n_hi = dynamics_only_step(task, p_lo, p_hi)
+                unsafe = torch.zeros(batch, dtype=torch.long, device=owner.device)
+                unsafe = unsafe.index_add(0, owner, (~safe_rows(task, n_lo, n_hi)).long())
+                idx = torch.unique(owner)
+                ok = unsafe[idx] == 0
+                h_lo, h_hi = merge_pieces(n_lo, n_hi, owner, batch)
+                lo, hi = lo.index_copy(0, idx, h_lo[idx]), hi.index_copy(0, idx, h_hi[idx])
                 steps[idx[ok]] = k + 1
                 active[idx[~ok]] = False
+                keep = active[owner]
+                pieces = (n_lo[keep], n_hi[keep], owner[keep])
+                if widths is not None:
+                    pieces = regrid(*pieces, widths, max_pieces)
             los.append(lo)
             his.append(hi)
     return DynamicsOnlyReach(torch.stack(los), torch.stack(his), steps)

@@ -16,9 +16,10 @@ For a batch of initial state boxes and k = 0..K-1:
    uses them: the steering's correction of the heading is kept (`spvt_rl.tasks.coupling`);
 4. safety check `task.box_is_safe` (a box with any non-finite bound is unsafe).
 
-With `split_widths`, steps 1-3 run on a grid of pieces that covers the state box and the next
-box is the hull of the pieces' next boxes (`spvt_rl.verify.split`): tighter, at the price of
-one bound pass per piece.
+With `split_widths`, a sample's reachable set is a union of pieces carried from step to step:
+steps 1-3 run on each piece, step 4 asks every next piece to be safe, and the next pieces are
+put back on a grid of at most `max_pieces` cells (`spvt_rl.verify.split`). Tighter, at the
+price of one bound pass per piece; the per-step boxes reported are the hulls of the pieces.
 
 A sample whose box is found unsafe stops being propagated: its later boxes are *frozen* at the
 last computed box (the unsafe one), and `propagated[t, i]` says whether box t of sample i was
@@ -46,7 +47,13 @@ from spvt_rl.models.closed_loop import perception_module
 from spvt_rl.tasks.base import Task
 from spvt_rl.verify.dynamics_only import dynamics_only_reach
 from spvt_rl.verify.fusion import bound_composition
-from spvt_rl.verify.split import DEFAULT_MAX_PIECES, check_split, merge_pieces, split_boxes
+from spvt_rl.verify.split import (
+    DEFAULT_MAX_PIECES,
+    check_split,
+    merge_pieces,
+    regrid,
+    split_boxes,
+)
 
 METHODS = ("ibp", "crown", "crown-ibp", "alpha-crown")
 
@@ -62,6 +69,9 @@ class ReachResult:
     action_upper: Tensor
     propagated: Tensor
     verified_steps: Tensor
+    #: with splitting, per step t = 0..K the pieces (lo [P, n], hi [P, n], sample index [P])
+    #: whose union holds the reachable set (the boxes above are their hulls); None otherwise
+    pieces: list[tuple[Tensor, Tensor, Tensor]] | None = None
 
     @property
     def horizon(self) -> int:
@@ -321,23 +331,30 @@ def next_box(
     return task.coupled_step_bounds(lo, hi, a_lo, a_hi, y_lo, y_hi)
 
 
-def _step(generator, controller, task, lo, hi, method, image_eps, coupled, split, opts, module):
-    """Action box and next state box of one step, on a grid of pieces when `split` asks;
+def _step(generator, controller, task, lo, hi, method, image_eps, coupled, opts, module):
+    """Action box and next state box of one step for each box [B, n];
     `module`: the composition built once per reach (None with image_eps > 0)."""
-    widths, max_pieces = split
-    n_boxes, owner = lo.shape[0], None
-    if widths is not None:
-        lo, hi, owner = split_boxes(lo, hi, widths, max_pieces)
     a_lo, a_hi, y_lo, y_hi = step_inputs(
         generator, controller, task, lo, hi, method, image_eps, coupled=coupled, module=module,
         **opts,
     )  # fmt: skip
-    n_lo, n_hi = next_box(task, lo, hi, a_lo, a_hi, y_lo, y_hi)
-    if owner is None:
-        return a_lo, a_hi, n_lo, n_hi
+    return a_lo, a_hi, *next_box(task, lo, hi, a_lo, a_hi, y_lo, y_hi)
+
+
+def _split_step(bound_step: Callable, task: Task, pieces: tuple, n_boxes: int) -> tuple:
+    """One step of the pieces (lo, hi, owner) of `n_boxes` samples, each bounded by
+    `bound_step(lo, hi)` (`_step`): per sample the hull of the pieces' action boxes and next
+    boxes, whether every next piece is safe, and the next pieces (`spvt_rl.verify.split`)."""
+    p_lo, p_hi, owner = pieces
+    a_lo, a_hi, n_lo, n_hi = bound_step(p_lo, p_hi)
+    piece_ok = task.box_is_safe(n_lo, n_hi) & _finite_rows(n_lo, n_hi)
+    unsafe = torch.zeros(n_boxes, dtype=torch.long, device=owner.device)
+    ok = unsafe.index_add(0, owner, (~piece_ok).long()) == 0
     return (
         *merge_pieces(a_lo, a_hi, owner, n_boxes),
         *merge_pieces(n_lo, n_hi, owner, n_boxes),
+        ok,
+        (n_lo, n_hi, owner),
     )
 
 
@@ -379,9 +396,9 @@ def reach(
 ) -> ReachResult:
     """K steps of sound reachable boxes from [s0_lo, s0_hi] ([B, state_dim]); see the module
     docstring. `coupled=False` steps with the action box alone (the paper's recipe);
-    `split_widths` (one entry per state variable, None = never cut it) steps every box as a
-    grid of smaller pieces and takes the hull of their next boxes (`spvt_rl.verify.split`,
-    at most `max_pieces` pieces per box and step);
+    `split_widths` (one entry per state variable, None = never cut it) carries each sample's
+    set as a union of pieces, at most `max_pieces` per sample and step
+    (`spvt_rl.verify.split`; `ReachResult.pieces` holds them);
     `bound_options` go to `compute_bounds` (e.g. max_batch); `on_step(k)` is called after each
     step (progress bars). `stop_when_decided`: once the dynamics-only reach from a state's box
     (any action, `spvt_rl.verify.dynamics_only`) stays safe up to step K, from the initial box
@@ -427,11 +444,25 @@ def _reach(
     a_dim = task.action_dim
     a_nan = torch.full((batch, a_dim), float("nan"), dtype=lo.dtype, device=device)
     a_los, a_his = [], []
+    piece_log: list[tuple[Tensor, Tensor, Tensor]] = []
     # one composition for all steps: its bound graph is traced once (a fused module fits its
     # pixel offsets to each step's boxes in place)
     module = perception_module(generator, controller, task.latent_bound) if image_eps == 0 else None
+
+    def bound_step(b_lo: Tensor, b_hi: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        return _step(
+            generator, controller, task, b_lo, b_hi, method, image_eps, coupled, opts, module
+        )
+
     if stop_when_decided and K > 0:  # states the dynamics decide before any bound pass
         _stop_decided(task, lo, hi, active.nonzero(as_tuple=True)[0], K, split, steps, active, K)
+    widths, max_pieces = split
+    pieces = None  # with splitting: the active samples' pieces (lo, hi, owner = sample index)
+    if widths is not None:
+        rows = active.nonzero(as_tuple=True)[0]
+        p_lo, p_hi, local = split_boxes(lo[rows], hi[rows], widths, max_pieces)
+        pieces = (p_lo, p_hi, rows[local])
+        piece_log.append(pieces)
     for k in range(K):
         idx = active.nonzero(as_tuple=True)[0]
         if idx.numel() == 0:
@@ -443,12 +474,18 @@ def _reach(
             if on_step is not None:
                 on_step(k)
             continue
-        sub_lo, sub_hi = lo.index_select(0, idx), hi.index_select(0, idx)
-        a_lo, a_hi, n_lo, n_hi = _step(
-            generator, controller, task, sub_lo, sub_hi, method, image_eps, coupled, split, opts,
-            module,
-        )  # fmt: skip
-        ok = task.box_is_safe(n_lo, n_hi) & _finite_rows(n_lo, n_hi)
+        if pieces is None:
+            sub_lo, sub_hi = lo.index_select(0, idx), hi.index_select(0, idx)
+            a_lo, a_hi, n_lo, n_hi = bound_step(sub_lo, sub_hi)
+            ok = task.box_is_safe(n_lo, n_hi) & _finite_rows(n_lo, n_hi)
+        else:
+            live = active[pieces[2]]
+            pieces = tuple(t[live] for t in pieces)
+            a_lo, a_hi, n_lo, n_hi, ok, stepped = _split_step(bound_step, task, pieces, batch)
+            a_lo, a_hi, n_lo, n_hi, ok = (
+                t.index_select(0, idx) for t in (a_lo, a_hi, n_lo, n_hi, ok)
+            )
+            piece_log.append(stepped)
         lo, hi = lo.index_copy(0, idx, n_lo), hi.index_copy(0, idx, n_hi)
         a_los.append(a_nan.index_copy(0, idx, a_lo))
         a_his.append(a_nan.index_copy(0, idx, a_hi))
@@ -461,6 +498,9 @@ def _reach(
         active[idx[~ok]] = False
         if stop_when_decided and k + 1 < K:
             _stop_decided(task, lo, hi, idx[ok], K - k - 1, split, steps, active, K)
+        if pieces is not None and k + 1 < K:
+            keep = active[stepped[2]]
+            pieces = regrid(*(t[keep] for t in stepped), widths, max_pieces)
         if on_step is not None:
             on_step(k)
     empty = lo.new_empty(0, batch, a_dim)
@@ -471,4 +511,5 @@ def _reach(
         action_upper=torch.stack(a_his) if a_his else empty,
         propagated=torch.stack(masks),
         verified_steps=steps,
+        pieces=piece_log or None,
     )

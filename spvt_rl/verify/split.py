@@ -1,14 +1,20 @@
-"""State-box splitting: bound each step on a cover of the state box by smaller boxes.
+"""State-box splitting: the reachable set as a union of small boxes, carried across steps.
 
 CROWN's relaxation of generator + controller loosens quickly with the width of the state box
 (on the authors' CARLA models an action bound over a heading box 0.5 degrees wide is about five
-times the one over a point). The state is low-dimensional, so the box can be cut into a grid of
-pieces, each stepped on its own, and the next box is the hull of the pieces' next boxes:
-sound because the pieces cover the box (neighbours share their cut, the outer faces are the
-box's own), and much tighter because each piece's action bound is narrow.
+times the one over a point). The state is low-dimensional, so a sample's reachable set is kept
+as a set of pieces: each piece is stepped on its own (narrow action bounds), and the next set
+is the union of the pieces' next boxes. Taking their hull instead would forget how the state
+variables move together (on the bicycle tasks a larger heading drifts the cross-track error
+further), which is most of the width after ten steps.
 
-`split_widths[j]` is the widest piece wanted along state variable j (None: never cut j); a
-sample's box gets ceil(width_j / split_widths[j]) pieces along j, at most `max_pieces` in all
+So that the count stays bounded, the pieces are put back on a grid before each step
+(`regrid`): a grid over the hull of a sample's pieces, each cell shrunk to the hull of its
+intersections with the pieces, empty cells dropped. Sound: every point of a piece lies in the
+cell that holds it, inside that cell's intersection with the piece.
+
+`split_widths[j]` is the widest cell wanted along state variable j (None: never cut j); a
+sample's hull gets ceil(width_j / split_widths[j]) cells along j, at most `max_pieces` in all
 (the counts shrink evenly when the grid would be larger).
 """
 
@@ -91,3 +97,35 @@ def merge_pieces(lo: Tensor, hi: Tensor, owner: Tensor, n_boxes: int) -> tuple[T
     out_lo = lo.new_full(shape, math.inf).scatter_reduce(0, index, lo, "amin")
     out_hi = hi.new_full(shape, -math.inf).scatter_reduce(0, index, hi, "amax")
     return out_lo, out_hi
+
+
+def regrid(
+    lo: Tensor, hi: Tensor, owner: Tensor, widths: Tensor, max_pieces: int
+) -> tuple[Tensor, Tensor, Tensor]:
+    """A cover of each owner's union of pieces ([P, n] boxes, owner [P]) by at most
+    `max_pieces` boxes: the grid of `split_boxes` over the owner's hull, each cell shrunk to the
+    hull of its intersections with the owner's pieces; cells that meet no piece are dropped.
+    Returns (cell_lo, cell_hi, cell_owner), owners in the same numbering as `owner`."""
+    if owner.numel() == 0:
+        return lo, hi, owner
+    owners, local = torch.unique(owner, return_inverse=True)
+    n_owners, dim = owners.numel(), lo.shape[1]
+    h_lo, h_hi = merge_pieces(lo, hi, local, n_owners)
+    c_lo, c_hi, c_local = split_boxes(h_lo, h_hi, widths, max_pieces)
+    # the owner's pieces side by side, padded with empty boxes: [n_owners, most pieces, n]
+    order = torch.argsort(local, stable=True)
+    sorted_local = local[order]
+    counts = torch.bincount(sorted_local, minlength=n_owners)
+    slot = torch.arange(order.numel(), device=lo.device) - (counts.cumsum(0) - counts)[sorted_local]
+    width = int(counts.max())
+    pad_lo = lo.new_full((n_owners, width, dim), math.inf)
+    pad_hi = hi.new_full((n_owners, width, dim), -math.inf)
+    pad_lo = pad_lo.index_put((sorted_local, slot), lo[order])
+    pad_hi = pad_hi.index_put((sorted_local, slot), hi[order])
+    meet_lo = torch.maximum(c_lo[:, None], pad_lo[c_local])  # [cells, most pieces, n]
+    meet_hi = torch.minimum(c_hi[:, None], pad_hi[c_local])
+    meets = (meet_lo <= meet_hi).all(dim=2, keepdim=True)
+    new_lo = torch.where(meets, meet_lo, math.inf).amin(dim=1)
+    new_hi = torch.where(meets, meet_hi, -math.inf).amax(dim=1)
+    keep = meets.any(dim=1).squeeze(1)
+    return new_lo[keep], new_hi[keep], owners[c_local[keep]]

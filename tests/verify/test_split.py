@@ -1,5 +1,6 @@
-"""State-box splitting: the pieces cover the box, split reach contains sampled closed loops,
-agrees with falsification, is tighter where CROWN is loose, and checks its options."""
+"""State-box splitting: the pieces cover the box, regridding a union of pieces loses none of it,
+split reach keeps sampled closed loops inside the union of its pieces, agrees with
+falsification, is tighter where CROWN is loose, and checks its options."""
 
 from __future__ import annotations
 
@@ -8,9 +9,10 @@ import math
 import pytest
 import torch
 
+from spvt_rl.verify.dynamics_only import dynamics_only_reach
 from spvt_rl.verify.falsify import check_disjoint, falsify
 from spvt_rl.verify.reach import reach
-from spvt_rl.verify.split import check_split, merge_pieces, piece_counts, split_boxes
+from spvt_rl.verify.split import check_split, merge_pieces, piece_counts, regrid, split_boxes
 from tests.verify.conftest import make_toy_models
 from tests.verify.test_coupled_step import (
     CoupledToyLaneTask,
@@ -47,6 +49,41 @@ def test_pieces_cover_the_box_and_respect_the_widths_and_the_cap():
         mine = owner == i
         inside = (x[i][:, None] >= p_lo[mine]) & (x[i][:, None] <= p_hi[mine])
         assert inside.all(dim=2).any(dim=1).all(), f"box {i}: a point is in no piece"
+
+
+def _in_some_piece(x: torch.Tensor, owner_of_x: torch.Tensor, pieces, tol: float = 0.0):
+    """Bool [M]: point x[m] ([M, n]) lies in a piece (lo, hi, owner) of its own owner."""
+    lo, hi, owner = pieces
+    inside = (x[:, None] >= lo[None] - tol) & (x[:, None] <= hi[None] + tol)
+    same = owner_of_x[:, None] == owner[None]
+    return (inside.all(dim=2) & same).any(dim=1)
+
+
+def test_regrid_covers_the_union_of_pieces_with_at_most_max_pieces_cells():
+    gen = torch.Generator().manual_seed(3)
+    n_owners, per = 30, 7
+    owner = torch.arange(n_owners).repeat_interleave(per) * 3 + 5  # sparse, unsorted below
+    centre = torch.randn(n_owners, 1, 3, generator=gen, dtype=F64)
+    lo = (centre + 0.2 * torch.randn(n_owners, per, 3, generator=gen, dtype=F64)).reshape(-1, 3)
+    hi = lo + torch.rand(n_owners * per, 3, generator=gen, dtype=F64) * torch.tensor(
+        [0.1, 0.02, 0.3], dtype=F64
+    )
+    perm = torch.randperm(owner.numel(), generator=gen)
+    lo, hi, owner = lo[perm], hi[perm], owner[perm]
+    widths = check_split([0.05, 0.01, None], 3, max_pieces=10)
+    c_lo, c_hi, c_owner = regrid(lo, hi, owner, widths, 10)
+    assert set(c_owner.tolist()) == set(owner.tolist())
+    assert (torch.bincount(c_owner) <= 10).all() and (c_lo <= c_hi).all()
+    h_lo, h_hi = merge_pieces(lo, hi, owner, int(owner.max()) + 1)
+    assert (c_lo >= h_lo[c_owner]).all() and (c_hi <= h_hi[c_owner]).all()
+    # every sampled point of every piece (faces and corners included) lies in a cell
+    t = torch.rand(owner.numel(), 40, 3, generator=gen, dtype=F64)
+    t[:, :10] = t[:, :10].round()
+    x = (lo[:, None] + t * (hi - lo)[:, None]).reshape(-1, 3)
+    assert _in_some_piece(x, owner.repeat_interleave(40), (c_lo, c_hi, c_owner)).all()
+    # tighter than cutting the hull: the cells leave out the space between the pieces
+    g_lo, g_hi, _ = split_boxes(h_lo[owner.unique()], h_hi[owner.unique()], widths, 10)
+    assert (c_hi - c_lo).prod(dim=1).sum() < 0.9 * (g_hi - g_lo).prod(dim=1).sum()
 
 
 def test_merge_keeps_non_finite_bounds():
@@ -94,6 +131,19 @@ def test_sampled_closed_loops_stay_inside_split_boxes(task, method, models, coup
     assert res.propagated[1:].any()
     states, outputs = _sample_trajectories(gen, ctrl, task, lo, hi, K, m=64, seed=22)
     _assert_inside(res, states, outputs)
+    _assert_inside_pieces(res, states)
+
+
+def _assert_inside_pieces(res, states, tol=1e-12):
+    """Every sampled state lies in one of its sample's pieces at every computed step."""
+    assert res.pieces is not None and len(res.pieces) == res.horizon + 1
+    m, batch = states.shape[1], states.shape[2]
+    for t, pieces in enumerate(res.pieces):
+        computed = torch.unique(pieces[2])
+        x = states[t][:, computed].reshape(-1, states.shape[-1])
+        who = computed.repeat(m)
+        assert _in_some_piece(x, who, pieces, tol).all(), f"step {t}: a state left every piece"
+        assert computed.numel() <= batch
 
 
 def test_split_boxes_are_tighter_than_one_pass(task):
@@ -109,6 +159,41 @@ def test_split_boxes_are_tighter_than_one_pass(task):
     w_split = (split.upper[K] - split.lower[K])[both, 1].sum()
     assert w_split < 0.8 * w_whole
     assert split.verified_steps.sum() >= whole.verified_steps.sum()
+
+
+def test_union_of_pieces_is_tighter_than_their_hull(task):
+    """Carrying the pieces keeps how d and psi move together: after some steps the cover of
+    their union is smaller than their hull (containment of both is tested above)."""
+    gen, ctrl = corrective_models()
+    lo, hi = _initial_boxes(task, 24, seed=23, radius=[0.0, 0.02])
+    K = 4
+    res = reach(gen, ctrl, task, lo, hi, K, "crown", split_widths=[None, 0.002], max_pieces=16)
+    # the cells of the next step's grid do not overlap: their areas add up to the union's cover
+    widths = check_split([None, 0.002], 2, 16)
+    c_lo, c_hi, owner = regrid(*res.pieces[K], widths, 16)
+    area = torch.zeros(24, dtype=F64).index_add(0, owner, (c_hi - c_lo).prod(dim=1))
+    hull = (res.upper[K] - res.lower[K]).prod(dim=1)
+    done = res.propagated[K]
+    assert (area[done] <= hull[done] * (1 + 1e-9)).all()
+    assert area[done].sum() < 0.9 * hull[done].sum()
+
+
+def test_dynamics_only_union_contains_any_action_trajectories(task):
+    lo, hi = _initial_boxes(task, 12, seed=31, radius=[0.02, 0.01])
+    K = 6
+    dyn = dynamics_only_reach(task, lo, hi, K, split_widths=[0.01, 0.002], max_pieces=12)
+    whole = dynamics_only_reach(task, lo, hi, K)
+    g = torch.Generator().manual_seed(32)
+    s = lo + torch.rand(256, *lo.shape, generator=g, dtype=F64) * (hi - lo)
+    for t in range(1, K + 1):
+        a = torch.rand(256, 12, 1, generator=g, dtype=F64) * 2 - 1
+        a[:64] = a[:64].sign()
+        s = task.step(s.reshape(-1, 2), a.reshape(-1, 1)).view(256, 12, 2)
+        live = dyn.verified_steps >= t - 1
+        assert (
+            (s[:, live] >= dyn.lower[t][live] - 1e-12) & (s[:, live] <= dyn.upper[t][live] + 1e-12)
+        ).all()
+    assert (dyn.verified_steps >= whole.verified_steps).all()
 
 
 def test_no_split_verified_state_is_falsified(task):
