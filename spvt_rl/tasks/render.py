@@ -119,37 +119,53 @@ def sun_light(
     return -towards, colour * intensity[:, None]
 
 
-def sample_look(
-    n: int,
-    generator: torch.Generator,
-    *,
-    sun_elevation: tuple[float, float],
-    sun_intensity: tuple[float, float],
-    ambient: tuple[float, float],
-    visibility: tuple[float, float],
-    sky_brightness: tuple[float, float],
-) -> dict[str, Tensor]:
+@dataclass(frozen=True)
+class Lighting:
+    """The ranges a scene draws its look from: sun elevation [rad], sun intensity, ambient
+    light, haze visibility [m] (log-uniform) and sky brightness."""
+
+    sun_elevation: tuple[float, float] = (0.08, 1.3)
+    sun_intensity: tuple[float, float] = (0.35, 0.9)
+    ambient: tuple[float, float] = (0.2, 0.5)
+    visibility: tuple[float, float] = (80.0, 2500.0)
+    sky_brightness: tuple[float, float] = (0.45, 0.95)
+
+
+@dataclass(frozen=True)
+class CameraMount:
+    """Where the camera sits on the vehicle: height and offset ahead of the reference point
+    [m], downward tilt [rad], range of the vertical field of view [deg], and the mount's
+    jitter per frame (position +- [m], rotation +- [rad])."""
+
+    height: float
+    forward: float
+    tilt: float
+    fovy: tuple[float, float]
+    jitter: tuple[float, float]
+
+
+def sample_look(n: int, generator: torch.Generator, lighting: Lighting) -> dict[str, Tensor]:
     """The time-of-day part of omega: sun [n, 3] (azimuth, elevation, intensity), ambient [n],
     sky / haze colour [n, 3] (grey to blue) and visibility [n] (log-uniform, metres)."""
     g = generator
     sun = torch.stack(
         [
             uniform(n, 0.0, 2 * math.pi, g),
-            uniform(n, *sun_elevation, g),
-            uniform(n, *sun_intensity, g),
+            uniform(n, *lighting.sun_elevation, g),
+            uniform(n, *lighting.sun_intensity, g),
         ],
         dim=1,
     )
-    brightness = uniform(n, *sky_brightness, g)
+    brightness = uniform(n, *lighting.sky_brightness, g)
     blueness = uniform(n, 0.0, 1.0, g)
     sky = torch.stack(
         [1.0 - 0.35 * blueness, 1.0 - 0.15 * blueness, torch.ones(n)], dim=1
     ) * brightness.unsqueeze(1)
     return {
         "sun": sun,
-        "ambient": uniform(n, *ambient, g),
+        "ambient": uniform(n, *lighting.ambient, g),
         "sky": sky,
-        "visibility": log_uniform(n, *visibility, g),
+        "visibility": log_uniform(n, *lighting.visibility, g),
     }
 
 

@@ -117,7 +117,7 @@ def test_distractors_appear(setups):
 def test_lateral_offset_and_heading_shift_the_scene_right(setups, name, column):
     """d up (vehicle moves left) or psi up (turns left): the ground shifts right in the image."""
     task, camera = setups[name]
-    height = camera.scenes[0].camera_height
+    height = camera.scenes[0].camera.height
     step = 0.3 * height if column == 0 else 0.03
     g = torch.Generator().manual_seed(8)
     for trial in range(4):

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from spvt_rl.tasks.render import Frames
+from spvt_rl.tasks.render import CameraMount, Frames, Lighting
 from spvt_rl.tasks.scenes.mjcf import Mjcf
 from spvt_rl.tasks.scenes.path import PathScene, PropSlot, lerp, pick
 
@@ -160,19 +160,10 @@ class MiniCityScene(PathScene):
     """Wide-angle camera on a 0.5 m mast on the 1:10 car, looking down its lane (the 2.4 m
     lanes would leave the lines outside a lower, narrower view)."""
 
-    camera_height = 0.5
-    camera_forward = 0.1
-    camera_tilt = 0.3
-    fovy = (56.0, 60.0)
-    jitter_pos = 0.01
-    jitter_rot = 0.02
+    camera = CameraMount(height=0.5, forward=0.1, tilt=0.3, fovy=(56.0, 60.0), jitter=(0.01, 0.02))
+    # ceiling lights; indoors the haze is faint
+    lighting = Lighting((0.9, 1.5), (0.3, 0.7), (0.3, 0.55), (150.0, 2000.0), (0.6, 0.9))
     wrap = WRAP
-    n_props = 12
-    sun_elevation = (0.9, 1.5)  # ceiling lights
-    sun_intensity = (0.3, 0.7)
-    ambient = (0.3, 0.55)
-    visibility = (150.0, 2000.0)  # indoor: faint haze only
-    sky_brightness = (0.6, 0.9)
 
     def build_xml(self) -> str:
         return build_minicity_xml()

@@ -23,7 +23,9 @@ from torch import Tensor
 
 from spvt_rl.tasks.render import (
     HIDDEN_GROUP,
+    CameraMount,
     Frames,
+    Lighting,
     Scene,
     euler_matrices,
     look_frames,
@@ -227,17 +229,10 @@ class PropArea:
 class NeighbourhoodScene(Scene):
     """Forward drone camera; states are the quadrotor's [x, y, z, roll, pitch, yaw, ...]."""
 
-    camera_tilt = 0.12  # downward, relative to the body [rad]
-    camera_forward = 0.1
-    fovy = (68.0, 72.0)
-    jitter_pos = 0.02
-    jitter_rot = 0.01
+    # tilt relative to the body; the height is the drone's own (its state)
+    camera = CameraMount(height=0.0, forward=0.1, tilt=0.12, fovy=(68.0, 72.0), jitter=(0.02, 0.01))
+    lighting = Lighting(sun_elevation=(0.1, 1.3), visibility=(60.0, 800.0))
     n_props = 12
-    sun_elevation = (0.1, 1.3)
-    sun_intensity = (0.35, 0.9)
-    ambient = (0.2, 0.5)
-    visibility = (60.0, 800.0)
-    sky_brightness = (0.45, 0.95)
 
     def build_xml(self) -> str:
         return build_neighbourhood_xml(self.obstacle)
@@ -281,7 +276,7 @@ class NeighbourhoodScene(Scene):
         return {
             **look,
             "jitter": jitter,
-            "fov": uniform(n, *self.fovy, g),
+            "fov": uniform(n, *self.camera.fovy, g),
             "surface": torch.rand(n, N_SURFACE, generator=g),
             "props": torch.rand(n, self.n_props, 4, generator=g),
         }
@@ -289,9 +284,9 @@ class NeighbourhoodScene(Scene):
     def plan(self, states: np.ndarray, omega: dict[str, np.ndarray]) -> Frames:
         jit = omega["jitter"].astype(np.float64)
         body = euler_matrices(states[:, 3], states[:, 4], states[:, 5])
-        mount = euler_matrices(jit[:, 3], self.camera_tilt + jit[:, 4], jit[:, 5])
+        mount = euler_matrices(jit[:, 3], self.camera.tilt + jit[:, 4], jit[:, 5])
         rot = body @ mount
-        offset = np.array([self.camera_forward, 0.0, 0.0])
+        offset = np.array([self.camera.forward, 0.0, 0.0])
         pos = states[:, 0:3] + body @ offset + jit[:, 0:3]
         frames = look_frames(omega, pos, rot)
         u = omega["surface"].astype(np.float64)

@@ -29,7 +29,9 @@ from torch import Tensor
 
 from spvt_rl.tasks.render import (
     HIDDEN_GROUP,
+    CameraMount,
     Frames,
+    Lighting,
     Prop,
     Scene,
     euler_matrices,
@@ -53,22 +55,12 @@ def pick(n_options: int, u: np.ndarray) -> np.ndarray:
 
 def sample_view(scene: Any, n: int, generator: torch.Generator) -> tuple[dict[str, Tensor], Tensor]:
     """What every scene draws first for omega, in this order: the look (`sample_look` with the
-    scene's time-of-day ranges) and the camera jitter [n, 6] (position within +- `jitter_pos`,
-    then rotation within +- `jitter_rot`). `scene`: a `Scene` with those class attributes."""
-    look = sample_look(
-        n,
-        generator,
-        sun_elevation=scene.sun_elevation,
-        sun_intensity=scene.sun_intensity,
-        ambient=scene.ambient,
-        visibility=scene.visibility,
-        sky_brightness=scene.sky_brightness,
-    )
+    scene's `lighting`) and the camera jitter [n, 6] (position, then rotation, within +- the two
+    values of `camera.jitter`). `scene`: a `Scene` with those attributes."""
+    look = sample_look(n, generator, scene.lighting)
+    pos, rot = scene.camera.jitter
     jitter = torch.cat(
-        [
-            uniform(n, -scene.jitter_pos, scene.jitter_pos, generator, 3),
-            uniform(n, -scene.jitter_rot, scene.jitter_rot, generator, 3),
-        ],
+        [uniform(n, -pos, pos, generator, 3), uniform(n, -rot, rot, generator, 3)],
         dim=1,
     )
     return look, jitter
@@ -129,20 +121,11 @@ class PropSlot:
 class PathScene(Scene):
     """A straight-strip world; subclasses build the MJCF and the props and map `surface`."""
 
-    # camera on the vehicle (overridden per world)
-    camera_height = 1.4
-    camera_forward = 0.0  # mount point ahead of the reference point [m]
-    camera_tilt = 0.1  # downward pitch [rad]
-    fovy = (40.0, 44.0)  # range of the vertical field of view [deg]
-    jitter_pos = 0.05  # +- [m]
-    jitter_rot = 0.015  # +- [rad]
+    # the camera on the vehicle and the look's ranges (overridden per world)
+    camera = CameraMount(height=1.4, forward=0.0, tilt=0.1, fovy=(40.0, 44.0), jitter=(0.05, 0.015))
+    lighting = Lighting()
     wrap = 600.0  # progress wraps every `wrap` metres (the world extends past it)
     n_props = 12
-    sun_elevation = (0.08, 1.3)
-    sun_intensity = (0.35, 0.9)
-    ambient = (0.2, 0.5)
-    visibility = (80.0, 2500.0)
-    sky_brightness = (0.45, 0.95)
 
     def __init__(self) -> None:
         super().__init__()
@@ -161,7 +144,7 @@ class PathScene(Scene):
             "progress": uniform(n, 0.0, self.wrap, g),
             **look,
             "jitter": jitter,
-            "fov": uniform(n, *self.fovy, g),
+            "fov": uniform(n, *self.camera.fovy, g),
             "surface": torch.rand(n, N_SURFACE, generator=g),
             "props": torch.rand(n, self.n_props, 4, generator=g),
         }
@@ -171,16 +154,16 @@ class PathScene(Scene):
         d, psi = states[:, 0], states[:, 1]
         x = np.mod(omega["progress"].astype(np.float64), self.wrap)
         jit = omega["jitter"].astype(np.float64)
-        fwd = self.camera_forward
+        fwd = self.camera.forward
         pos = np.stack(
             [
                 x + fwd * np.cos(psi) + jit[:, 0],
                 d + fwd * np.sin(psi) + jit[:, 1],
-                self.camera_height + jit[:, 2],
+                self.camera.height + jit[:, 2],
             ],
             axis=1,
         )
-        rot = euler_matrices(jit[:, 3], self.camera_tilt + jit[:, 4], psi + jit[:, 5])
+        rot = euler_matrices(jit[:, 3], self.camera.tilt + jit[:, 4], psi + jit[:, 5])
         frames = look_frames(omega, pos, rot)
         self.plan_surface(frames, omega["surface"].astype(np.float64))
         props = omega["props"].astype(np.float64)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from spvt_rl.tasks.render import Frames
+from spvt_rl.tasks.render import CameraMount, Frames, Lighting
 from spvt_rl.tasks.scenes.mjcf import Mjcf
 from spvt_rl.tasks.scenes.path import PathScene, PropSlot, lerp, pick
 
@@ -199,15 +199,8 @@ def build_runway_xml(wrap: float) -> str:
 class RunwayScene(PathScene):
     """Camera ~2.5 m above the runway on the aircraft, looking down the runway."""
 
-    camera_height = 2.5
-    camera_forward = 0.0
-    camera_tilt = 0.15
-    fovy = (36.0, 40.0)
-    jitter_pos = 0.1
-    jitter_rot = 0.015
-    wrap = 600.0
-    n_props = 12
-    visibility = (150.0, 3000.0)
+    camera = CameraMount(height=2.5, forward=0.0, tilt=0.15, fovy=(36.0, 40.0), jitter=(0.1, 0.015))
+    lighting = Lighting(visibility=(150.0, 3000.0))
 
     def build_xml(self) -> str:
         return build_runway_xml(self.wrap)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from spvt_rl.tasks.render import Frames
+from spvt_rl.tasks.render import CameraMount, Frames, Lighting
 from spvt_rl.tasks.scenes.mjcf import MeshBatch, Mjcf
 from spvt_rl.tasks.scenes.path import PathScene, PropSlot, lerp, pick
 
@@ -262,15 +262,11 @@ def build_town_xml(spec: TownSpec) -> str:
 class TownScene(PathScene):
     """Car camera 1.5 m up, 1 m ahead of the reference point, in town `TOWNS[index]`."""
 
-    camera_height = 1.5
-    camera_forward = 1.0
-    camera_tilt = 0.12
-    fovy = (40.0, 44.0)
-    jitter_pos = 0.05
-    jitter_rot = 0.015
+    camera = CameraMount(
+        height=1.5, forward=1.0, tilt=0.12, fovy=(40.0, 44.0), jitter=(0.05, 0.015)
+    )
+    lighting = Lighting(visibility=(60.0, 1200.0))
     wrap = WRAP
-    n_props = 12
-    visibility = (60.0, 1200.0)
 
     def __init__(self, index: int) -> None:
         if not 0 <= index < len(TOWNS):
