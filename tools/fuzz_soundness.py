@@ -1233,7 +1233,9 @@ def fuzz_loop(
         note_crash(report, f"loop {index} {where}", err, path)
         return
     res = dataclasses.replace(res, **{f.name: getattr(res, f.name).cpu()
-                                      for f in dataclasses.fields(res)})  # fmt: skip
+                                      for f in dataclasses.fields(res) if f.name != "pieces"})  # fmt: skip
+    if res.pieces is not None:
+        res.pieces = [tuple(t.cpu() for t in step) for step in res.pieces]
     g = torch.Generator().manual_seed(seed + 3)
     s0, zs = loop_samples(task, loop["lo"], loop["hi"], loop["K"], m, g)
     states, actions = ld_rollout(task, gen64, ctrl64, LD.cast(to_numpy(s0)),
@@ -1244,6 +1246,7 @@ def fuzz_loop(
     context = {"task": task.name, "loop": loop, "gen_state": cpu_state(gen),
                "ctrl_state": cpu_state(ctrl), "dtype": str(dtype), "s0": s0, "zs": zs}  # fmt: skip
     found = containment(res, states, actions, B, m)
+    found += piece_containment(res, states, B, m)
     found += sampled_safety(task, res, states, B, m)
     found += falsified(task, res, gen64, ctrl64, loop, seed)
     tags = [task.name, loop["method"], f"coupled={loop['coupled']}",
@@ -1284,6 +1287,29 @@ def containment(res: ReachResult, states: np.ndarray, actions: np.ndarray, B: in
                       "box_hi": float(hi[t, b, j])}  # fmt: skip
             found.append((kind, a, a / max(abs(float(v[t, b, i, j])), 1e-300), detail))
     return found
+
+
+def piece_containment(res: ReachResult, states: np.ndarray, B: int, m: int) -> list:
+    """With splitting: the worst sampled state outside every piece of its box's union (the
+    excess is the smallest over the pieces of the largest coordinate excess), if any."""
+    if res.pieces is None:
+        return []
+    v = states.reshape(states.shape[0], B, m, -1)
+    for t, (p_lo, p_hi, owner) in enumerate(res.pieces):
+        lo_, hi_, own = LD.cast(to_numpy(p_lo)), LD.cast(to_numpy(p_hi)), to_numpy(owner)
+        for b in np.unique(own):
+            mine = own == b
+            x = v[t, int(b)][:, None, :]  # [m, 1, n] against the pieces [P, n]
+            with np.errstate(invalid="ignore"):
+                excess = np.maximum(x - hi_[mine][None], lo_[mine][None] - x).max(axis=2)
+            outside = excess.min(axis=1)
+            if np.isfinite(outside).any() and (np.nan_to_num(outside, nan=-np.inf) > 0).any():
+                i = int(np.nanargmax(outside))
+                a = float(outside[i])
+                detail = {"kind": "piece", "step": t, "box": int(b), "sample": i,
+                          "value": [float(c) for c in v[t, int(b), i]], "pieces": int(mine.sum())}  # fmt: skip
+                return [("state", a, a / max(float(np.abs(v[t, int(b), i]).max()), 1e-300), detail)]
+    return []
 
 
 def first_unsafe(task: Task, states: np.ndarray) -> Tensor:

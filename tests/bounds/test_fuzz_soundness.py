@@ -77,3 +77,26 @@ def test_reach_boxes_a_little_too_tight_are_caught(tmp_path, monkeypatch):
     monkeypatch.setattr(reach_module, "reach", too_tight)
     report = fz.fuzz(seed=2, networks=0, loops=3, samples=0, out=tmp_path)
     assert any(v.kind == "state" for v in report.violations), fz.summary(report, 0.0)
+
+
+def test_split_pieces_a_little_too_tight_are_caught(tmp_path, monkeypatch):
+    """Only the pieces move inward (the hull boxes stay): the union check must notice."""
+    reach_module = importlib.import_module("spvt_rl.verify.reach")
+    real = reach_module.reach
+    split_loops = []
+
+    def too_tight(*args, **kwargs):
+        res = real(*args, **kwargs)
+        if res.pieces is None:
+            return res
+        split_loops.append(len(res.pieces))
+        pieces = [res.pieces[0]]
+        for lo, hi, owner in res.pieces[1:]:
+            shrink = 1e-9 * (hi - lo) + 1e-12 * hi.abs()
+            pieces.append((lo + shrink, hi - shrink, owner))
+        return dataclasses.replace(res, pieces=pieces)
+
+    monkeypatch.setattr(reach_module, "reach", too_tight)
+    report = fz.fuzz(seed=11, networks=0, loops=12, samples=0, out=tmp_path)
+    assert split_loops, "no fuzzed loop used state splitting"
+    assert any(v.kind == "state" for v in report.violations), fz.summary(report, 0.0)
