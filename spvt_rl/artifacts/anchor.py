@@ -29,7 +29,7 @@ from torch import Tensor, nn
 
 from spvt_rl.artifacts.dataset import dataset_key, ensure_dataset, imitation_data_config
 from spvt_rl.artifacts.generator import ensure_generator, generator_stage
-from spvt_rl.artifacts.run_copy import copy_into_run
+from spvt_rl.artifacts.run_copy import copy_into_run, task_to_publish
 from spvt_rl.config import sibling_config, to_container
 from spvt_rl.data import dataset as ds
 from spvt_rl.loggers import close_logger, make_logger
@@ -344,10 +344,8 @@ def publish_anchor(cfg: DictConfig, out_dir: Path) -> Path | None:
     """Build or reuse the anchor stage; copy its summary files into the run directory `out_dir`
     (the body of `python -m spvt_rl.pretrain`). None for tasks that ship their anchor."""
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    task = make_task(cfg.task)
-    if task.pretrained_anchor() is not None:
-        log.info(f"anchor: task {task.name} ships its own anchor; nothing to train")
+    task = task_to_publish(cfg, out_dir, "anchor")
+    if task is None:
         return None
     t0 = time.perf_counter()
     path = anchor_artifact(cfg, log_dir=out_dir)

@@ -29,7 +29,7 @@ from omegaconf import DictConfig
 from torch import Tensor, nn
 
 from spvt_rl.artifacts.dataset import dataset_key, ensure_dataset
-from spvt_rl.artifacts.run_copy import copy_into_run
+from spvt_rl.artifacts.run_copy import copy_into_run, task_to_publish
 from spvt_rl.config import sibling_config, to_container
 from spvt_rl.data import dataset as ds
 from spvt_rl.loggers import close_logger, log_scalars, make_logger
@@ -255,6 +255,24 @@ def _stage_inputs(cfg: DictConfig, latent_dim: int | None) -> tuple[Task, Any, A
     return task, device, rng, data, resolve_latent_dim(cfg, task, latent_dim)
 
 
+def _stage_data(task: Task, data: dict) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Images, generator conditions and the train / held-out indices of the stage's dataset."""
+    images, conditions = data["images"].float(), task.condition(data["states"].float())
+    return images, conditions, data["train_index"], data["heldout_index"]
+
+
+def _source_generator(cfg: DictConfig, task: Task, dim: int) -> tuple[Path, dict, nn.Module] | None:
+    """The stage `gan.finetune_from` names (None: train from scratch): its folder, its
+    generator's architecture (checked to fit this task) and the generator, in train mode."""
+    source = _source_config(cfg)
+    if source is None:
+        return None
+    src_dir = generator_artifact(source)
+    arch = dict(load_checkpoint(src_dir / GENERATOR_FILE)["arch"])
+    _check_transfer(arch, task, dim, cfg.gan.finetune_from)
+    return src_dir, arch, load_module(src_dir / GENERATOR_FILE, eval_mode=False)
+
+
 def _build_generator(
     cfg: DictConfig, out: Path, latent_dim: int | None, resume: Path, log_dir: Path
 ) -> None:
@@ -264,15 +282,10 @@ def _build_generator(
     t0 = time.perf_counter()
     task, device, rng, data, dim = _stage_inputs(cfg, latent_dim)
     settings = settings_from(GANSettings, to_container(cfg.gan))
-    images, conditions = data["images"].float(), task.condition(data["states"].float())
-    tr, ho = data["train_index"], data["heldout_index"]
-
-    source = _source_config(cfg)
+    images, conditions, tr, ho = _stage_data(task, data)
+    source = _source_generator(cfg, task, dim)
     if source is not None:
-        src_dir = generator_artifact(source)
-        arch = dict(load_checkpoint(src_dir / GENERATOR_FILE)["arch"])
-        _check_transfer(arch, task, dim, cfg.gan.finetune_from)
-        generator = load_module(src_dir / GENERATOR_FILE, eval_mode=False)
+        src_dir, arch, generator = source
         encoder = load_module(src_dir / ENCODER_FILE, eval_mode=False)
         discriminator = load_module(src_dir / DISCRIMINATOR_FILE, eval_mode=False)
         log.info(f"generator: fine-tuning from {cfg.gan.finetune_from} ({src_dir})")
@@ -363,14 +376,10 @@ def _build_diffusion_generator(cfg: DictConfig, out: Path, latent_dim: int | Non
     data, split and files as the cGAN stage, without an encoder or discriminator."""
     t0 = time.perf_counter()
     task, device, rng, data, dim = _stage_inputs(cfg, latent_dim)
-    images, conditions = data["images"].float(), task.condition(data["states"].float())
-    tr, ho = data["train_index"], data["heldout_index"]
-    source = _source_config(cfg)
+    images, conditions, tr, ho = _stage_data(task, data)
+    source = _source_generator(cfg, task, dim)
     if source is not None:
-        src_dir = generator_artifact(source)
-        arch = dict(load_checkpoint(src_dir / GENERATOR_FILE)["arch"])
-        _check_transfer(arch, task, dim, cfg.gan.finetune_from)
-        generator = load_module(src_dir / GENERATOR_FILE, eval_mode=False)
+        _, arch, generator = source
     else:
         arch = generator_arch(cfg, task, dim, condition_scale_for(conditions[tr]))
         generator = build_module(arch)
@@ -440,10 +449,8 @@ def publish_generator(cfg: DictConfig, out_dir: Path) -> Path:
     """Build or reuse the generator stage; copy its metrics and PNG into the run directory
     `out_dir` (the body of `python -m spvt_rl.fit_generator`)."""
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    task = make_task(cfg.task)
-    if task.pretrained_generator() is not None:
-        log.info(f"generator: task {task.name} ships its own generator; nothing to train")
+    task = task_to_publish(cfg, out_dir, "generator")
+    if task is None:
         return out_dir
     t0 = time.perf_counter()
     path = generator_artifact(cfg, log_dir=out_dir)

@@ -2,11 +2,29 @@
 
 from __future__ import annotations
 
+import logging
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
+
+from spvt_rl.tasks import make_task
+from spvt_rl.tasks.base import Task
+
+log = logging.getLogger(__name__)
+
+
+def task_to_publish(cfg: DictConfig, out_dir: Path, stage: str) -> Task | None:
+    """Make the run directory and the task of a `publish_*` call; None (with a log line) when
+    the task ships its own `stage` ("generator" or "anchor") and there is nothing to train."""
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    task = make_task(cfg.task)
+    shipped = task.pretrained_generator() if stage == "generator" else task.pretrained_anchor()
+    if shipped is not None:
+        log.info(f"{stage}: task {task.name} ships its own {stage}; nothing to train")
+        return None
+    return task
 
 
 def copy_into_run(artifact: Path, out_dir: Path, files: Sequence[str], cfg: DictConfig) -> None:
