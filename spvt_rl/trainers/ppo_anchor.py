@@ -22,29 +22,25 @@ from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
 from spvt_rl import atomic
-from spvt_rl.trainers.ppo_common import make_collector, make_ppo_modules, ppo_update
+from spvt_rl.trainers.ppo_common import (
+    PPOObjectiveSettings,
+    make_collector,
+    make_ppo_modules,
+    ppo_update,
+)
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
-class PPOSettings:
+class PPOSettings(PPOObjectiveSettings):
     """Hyperparameters of the PPO anchor (defaults: the paper's table)."""
 
-    lr: float = 3e-4
     warmup_frames: int = 3000
     frames_per_batch: int = 2000
-    minibatch_size: int = 128
     epochs: int = 80
     total_frames: int = 200_000
-    clip_epsilon: float = 0.2
-    gae_lambda: float = 0.95
-    gamma: float = 0.99
-    entropy_coeff: float = 1e-3
-    critic_coeff: float = 0.5
     init_scale: float = 0.3
-    max_grad_norm: float = 0.5
-    critic_hidden: tuple[int, ...] = (256, 256)
 
     def __post_init__(self) -> None:
         if self.frames_per_batch < 1 or self.total_frames < self.frames_per_batch:

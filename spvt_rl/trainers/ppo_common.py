@@ -47,6 +47,22 @@ class PPOModules:
     advantage: GAE
 
 
+@dataclass
+class PPOObjectiveSettings:
+    """The PPO loss and optimiser settings the anchor's PPO and PPO + safety share (defaults:
+    the paper's table); each trainer's settings class adds its own budget and extras."""
+
+    lr: float = 3e-4
+    minibatch_size: int = 128
+    clip_epsilon: float = 0.2
+    gae_lambda: float = 0.95
+    gamma: float = 0.99
+    entropy_coeff: float = 1e-3
+    critic_coeff: float = 0.5
+    max_grad_norm: float = 0.5
+    critic_hidden: tuple[int, ...] = (256, 256)
+
+
 def make_actor(
     controller: nn.Module,
     action_dim: int,

@@ -30,28 +30,19 @@ from spvt_rl.objectives import SafetyLoss
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.collector_loop import CollectorLoop
 from spvt_rl.trainers.curriculum import Curriculum
-from spvt_rl.trainers.ppo_common import make_ppo_modules, ppo_update
+from spvt_rl.trainers.ppo_common import PPOObjectiveSettings, make_ppo_modules, ppo_update
 from spvt_rl.trainers.supervised import AdaptiveSettings, StateDraw
 
 
 @dataclass
-class PPOSafetySettings:
+class PPOSafetySettings(PPOObjectiveSettings):
     """Hyperparameters of PPO + safety (defaults: the paper's SPVT table for the drone)."""
 
-    lr: float = 3e-4
     total_steps: int = 100_000
     frames_per_batch: int = 1000
     ppo_epochs: int = 20
-    minibatch_size: int = 128
     safety_batch_size: int = 32
-    clip_epsilon: float = 0.2
-    gae_lambda: float = 0.95
-    gamma: float = 0.99
-    entropy_coeff: float = 1e-3
-    critic_coeff: float = 0.5
     init_scale: float = 0.1
-    max_grad_norm: float = 0.5
-    critic_hidden: tuple[int, ...] = (256, 256)
     num_envs: int = 8
     obs: str = "camera"
     lambda_safety: float = 1.0
