@@ -285,17 +285,18 @@ class _Builder:
                 raise UnsupportedOperationError(f"{where}: padding_mode {m.padding_mode!r}")
             padding = _conv_padding(m, where)
             op = Conv2dOp(
-                (x,), shape, node.target, self.cast(m.weight), self.cast(m.bias),
-                tuple(m.stride), padding, tuple(m.dilation), m.groups, in_shape,
+                (x,), shape, node.target, weight=self.cast(m.weight), bias=self.cast(m.bias),
+                stride=tuple(m.stride), padding=padding, dilation=tuple(m.dilation),
+                groups=m.groups, in_shape=in_shape,
             )  # fmt: skip
             self.add(op, node)
         elif isinstance(m, nn.ConvTranspose2d):
             if m.padding_mode != "zeros":
                 raise UnsupportedOperationError(f"{where}: padding_mode {m.padding_mode!r}")
             op = ConvTranspose2dOp(
-                (x,), shape, node.target, self.cast(m.weight), self.cast(m.bias),
-                tuple(m.stride), tuple(m.padding), tuple(m.output_padding),
-                tuple(m.dilation), m.groups, in_shape,
+                (x,), shape, node.target, weight=self.cast(m.weight), bias=self.cast(m.bias),
+                stride=tuple(m.stride), padding=tuple(m.padding), dilation=tuple(m.dilation),
+                groups=m.groups, in_shape=in_shape, output_padding=tuple(m.output_padding),
             )  # fmt: skip
             self.add(op, node)
         elif isinstance(m, _BATCHNORM):

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from spvt_rl.models.generator import condition_scale_tensor
+from spvt_rl.models.generator import condition_scale_tensor, generator_io
 
 
 class ResidualBlock(nn.Module):
@@ -59,9 +59,9 @@ class CNNGenerator(nn.Module):
         condition_scale: Sequence[float] | None = None,
     ) -> None:
         super().__init__()
-        self.latent_dim = int(latent_dim)
-        self.condition_dim = int(condition_dim)
-        self.image_shape = tuple(int(x) for x in image_shape)
+        self.latent_dim, self.condition_dim, self.image_shape = generator_io(
+            latent_dim, condition_dim, image_shape
+        )
         if len(self.image_shape) != 3:
             raise ValueError(f"image_shape must be (C, H, W), got {self.image_shape}")
         channels_out, height, width = self.image_shape

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from spvt_rl.models.generator import condition_scale_tensor
+from spvt_rl.models.generator import condition_scale_tensor, generator_io
 
 
 def cosine_alpha_bar(steps: int) -> list[float]:
@@ -49,9 +49,9 @@ class DiffusionGenerator(nn.Module):
         super().__init__()
         if steps < 1:
             raise ValueError(f"a diffusion generator needs steps >= 1, got {steps}")
-        self.latent_dim = int(latent_dim)
-        self.condition_dim = int(condition_dim)
-        self.image_shape = tuple(int(x) for x in image_shape)
+        self.latent_dim, self.condition_dim, self.image_shape = generator_io(
+            latent_dim, condition_dim, image_shape
+        )
         self.steps = int(steps)
         pixels = math.prod(self.image_shape)
         self.noise = nn.Linear(self.latent_dim, pixels, bias=False)

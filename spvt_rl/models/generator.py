@@ -16,6 +16,13 @@ def condition_scale_tensor(scale: Sequence[float] | None, condition_dim: int) ->
     return out
 
 
+def generator_io(
+    latent_dim: int, condition_dim: int, image_shape: Sequence[int]
+) -> tuple[int, int, tuple[int, ...]]:
+    """A generator's (latent_dim, condition_dim, image_shape) as the ints its attributes hold."""
+    return int(latent_dim), int(condition_dim), tuple(int(x) for x in image_shape)
+
+
 class MLPGenerator(nn.Module):
     """MLP cGAN generator: cat(z, condition * condition_scale) -> ReLU MLP -> Tanh -> image.
 
@@ -33,9 +40,9 @@ class MLPGenerator(nn.Module):
         condition_scale: Sequence[float] | None = None,
     ) -> None:
         super().__init__()
-        self.latent_dim = int(latent_dim)
-        self.condition_dim = int(condition_dim)
-        self.image_shape = tuple(int(x) for x in image_shape)
+        self.latent_dim, self.condition_dim, self.image_shape = generator_io(
+            latent_dim, condition_dim, image_shape
+        )
         out_dim = 1
         for x in self.image_shape:
             out_dim *= x
@@ -84,9 +91,9 @@ class AdditiveLatentGenerator(nn.Module):
         super().__init__()
         if scene_activation not in ("tanh", "none"):
             raise ValueError(f"scene_activation must be 'tanh' or 'none', got {scene_activation!r}")
-        self.latent_dim = int(latent_dim)
-        self.condition_dim = int(condition_dim)
-        self.image_shape = tuple(int(x) for x in image_shape)
+        self.latent_dim, self.condition_dim, self.image_shape = generator_io(
+            latent_dim, condition_dim, image_shape
+        )
         self.scene_activation = scene_activation
         out_dim = 1
         for x in self.image_shape:

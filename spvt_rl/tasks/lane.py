@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import Tensor
 
-from spvt_rl.tasks.path_following import PathFollowingTask
+from spvt_rl.tasks.path_following import PathFollowingTask, PathParams
 from spvt_rl.tasks.scenes.towns import TOWNS, TownScene
 
 N_TOWNS = len(TOWNS)
@@ -31,34 +32,17 @@ class LaneTask(PathFollowingTask):
     name = "lane"
     context_names = tuple(f"town_{k + 1}" for k in range(N_TOWNS))
 
-    def __init__(
-        self,
-        speed: float = 5.0,
-        wheelbase: float = 2.5,
-        dt: float = 0.05,
-        max_steer: float = math.radians(30.0),
-        d_range: Sequence[float] = (-0.8, 0.8),
-        psi_range: Sequence[float] = (-0.15, 0.15),
-        beta: float = 1.0,
-        expert_gains: Sequence[float] = (0.3, 1.5),
-        towns: Sequence[int] = (1, 2, 3, 4),
-        **kwargs,
-    ) -> None:
+    # speed, wheelbase, dt, max_steer, d_range, psi_range, beta, expert_gains
+    defaults = PathParams(
+        5.0, 2.5, 0.05, math.radians(30.0), (-0.8, 0.8), (-0.15, 0.15), 1.0, (0.3, 1.5)
+    )
+
+    def __init__(self, towns: Sequence[int] = (1, 2, 3, 4), **kwargs: Any) -> None:
         towns = [int(t) for t in towns]
         if not towns or any(not 1 <= t <= N_TOWNS for t in towns) or len(set(towns)) != len(towns):
             raise ValueError(f"towns must be distinct numbers in 1..{N_TOWNS}, got {towns}")
         self.towns = tuple(towns)
-        super().__init__(
-            speed=speed,
-            wheelbase=wheelbase,
-            dt=dt,
-            max_steer=max_steer,
-            d_range=d_range,
-            psi_range=psi_range,
-            beta=beta,
-            expert_gains=expert_gains,
-            **kwargs,
-        )
+        super().__init__(**kwargs)
 
     def sample_context(self, n: int, generator: torch.Generator) -> Tensor:
         pick = torch.randint(0, len(self.towns), (n,), generator=generator)

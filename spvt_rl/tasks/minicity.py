@@ -14,42 +14,23 @@ generator's (d, psi, town one-hot) input for fine-tuning.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import Tensor
 
-from spvt_rl.tasks.path_following import PathFollowingTask
+from spvt_rl.tasks.path_following import PathFollowingTask, PathParams
 from spvt_rl.tasks.scenes.minicity import MiniCityScene
 
 
 class MiniCityTask(PathFollowingTask):
     name = "minicity"
 
-    def __init__(
-        self,
-        speed: float = 0.5,
-        wheelbase: float = 0.25,
-        dt: float = 0.05,
-        max_steer: float = 0.4,
-        d_range: Sequence[float] = (-0.8, 0.8),
-        psi_range: Sequence[float] = (-0.15, 0.15),
-        beta: float = 1.0,
-        expert_gains: Sequence[float] = (0.8, 0.8),
-        condition_pad: int = 0,
-        **kwargs,
-    ) -> None:
-        super().__init__(
-            speed=speed,
-            wheelbase=wheelbase,
-            dt=dt,
-            max_steer=max_steer,
-            d_range=d_range,
-            psi_range=psi_range,
-            beta=beta,
-            expert_gains=expert_gains,
-            **kwargs,
-        )
+    # speed, wheelbase, dt, max_steer, d_range, psi_range, beta, expert_gains
+    defaults = PathParams(0.5, 0.25, 0.05, 0.4, (-0.8, 0.8), (-0.15, 0.15), 1.0, (0.8, 0.8))
+
+    def __init__(self, condition_pad: int = 0, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
         if condition_pad < 0:
             raise ValueError(f"condition_pad must be >= 0, got {condition_pad}")
         self.condition_pad = int(condition_pad)

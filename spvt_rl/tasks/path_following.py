@@ -14,6 +14,8 @@ The expert is a linear law phi = -(k_d d + k_psi psi), clipped to +-max_steer.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, fields, replace
+from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDict
@@ -32,31 +34,52 @@ def _check_range(name: str, r: Sequence[float]) -> tuple[float, float]:
     return lo, hi
 
 
+@dataclass(frozen=True)
+class PathParams:
+    """A path-following task's vehicle and ranges: speed [m/s], wheelbase [m], time step [s],
+    largest steering angle [rad], initial d and psi ranges [m], [rad], the safe half-width
+    beta [m] and the expert's gains (k_d, k_psi)."""
+
+    speed: float
+    wheelbase: float
+    dt: float
+    max_steer: float
+    d_range: Sequence[float]
+    psi_range: Sequence[float]
+    beta: float
+    expert_gains: Sequence[float]
+
+
 class PathFollowingTask(HeadingCoupledStep, Task):
-    """A bicycle-model path-following task (subclasses add the camera and the context)."""
+    """A bicycle-model path-following task (subclasses add the camera and the context, and
+    set `defaults`; any `PathParams` field can be overridden by keyword)."""
 
     context_names: tuple[str, ...] = ()
     image_shape = (1, 8, 16)
     action_dim = 1
+    defaults: ClassVar[PathParams]
 
     def __init__(
         self,
         *,
-        speed: float,
-        wheelbase: float,
-        dt: float,
-        max_steer: float,
-        d_range: Sequence[float],
-        psi_range: Sequence[float],
-        beta: float,
-        expert_gains: Sequence[float],
         data_d_range: Sequence[float] | None = None,
         data_psi_range: Sequence[float] | None = None,
         episode_length: int = 200,
         latent_dim: int = 10,
         latent_bound: float = 1.0,
         render_factor: int = 4,
+        **params: Any,
     ) -> None:
+        known = [f.name for f in fields(PathParams)]
+        unknown = sorted(set(params) - set(known))
+        if unknown:
+            raise TypeError(
+                f"{type(self).__name__} got unknown parameters {unknown}; its vehicle and "
+                f"ranges are {known}"
+            )
+        p = replace(self.defaults, **params)
+        speed, wheelbase, dt, max_steer = p.speed, p.wheelbase, p.dt, p.max_steer
+        d_range, psi_range, beta, expert_gains = p.d_range, p.psi_range, p.beta, p.expert_gains
         if max_steer <= 0 or beta <= 0:
             raise ValueError(f"max_steer and beta must be positive (got {max_steer}, {beta})")
         self.dynamics = PathFollowingBicycle(speed=speed, wheelbase=wheelbase, dt=dt)

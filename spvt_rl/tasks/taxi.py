@@ -9,9 +9,8 @@ DEGREES, i.e. phi [rad] = -(0.74 * pi / 180) d - 0.44 psi. Camera: `scenes.runwa
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
-from spvt_rl.tasks.path_following import PathFollowingTask
+from spvt_rl.tasks.path_following import PathFollowingTask, PathParams
 from spvt_rl.tasks.scenes.runway import RunwayScene
 
 # phi_deg = -0.74 d_m - 0.44 psi_deg  <=>  phi_rad = -(0.74 pi/180) d_m - 0.44 psi_rad
@@ -21,29 +20,10 @@ TAXINET_GAINS = (0.74 * math.pi / 180.0, 0.44)
 class TaxiTask(PathFollowingTask):
     name = "taxi"
 
-    def __init__(
-        self,
-        speed: float = 5.0,
-        wheelbase: float = 5.0,
-        dt: float = 0.05,
-        max_steer: float = math.radians(30.0),
-        d_range: Sequence[float] = (-10.0, 10.0),
-        psi_range: Sequence[float] = (-0.5, 0.5),
-        beta: float = 12.5,
-        expert_gains: Sequence[float] = TAXINET_GAINS,
-        **kwargs,
-    ) -> None:
-        super().__init__(
-            speed=speed,
-            wheelbase=wheelbase,
-            dt=dt,
-            max_steer=max_steer,
-            d_range=d_range,
-            psi_range=psi_range,
-            beta=beta,
-            expert_gains=expert_gains,
-            **kwargs,
-        )
+    # speed, wheelbase, dt, max_steer, d_range, psi_range, beta, expert_gains
+    defaults = PathParams(
+        5.0, 5.0, 0.05, math.radians(30.0), (-10.0, 10.0), (-0.5, 0.5), 12.5, TAXINET_GAINS
+    )
 
     def build_scenes(self) -> list:
         return [RunwayScene()]

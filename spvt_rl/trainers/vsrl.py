@@ -18,22 +18,13 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Mapping
 from typing import Any
-
-from torch import nn
 
 from spvt_rl.models.whole_input import WholeInputImage
 from spvt_rl.objectives import SafetyLoss
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.checks import TrainingInfeasible
-from spvt_rl.trainers.curriculum import Curriculum
-from spvt_rl.trainers.supervised import (
-    AdaptiveSettings,
-    StateDraw,
-    SupervisedSettings,
-    SupervisedSPVT,
-)
+from spvt_rl.trainers.supervised import SupervisedSPVT
 
 
 def whole_input_task(task: Task) -> Task:
@@ -64,32 +55,20 @@ class VSRLTrainer(SupervisedSPVT):
     CHECKPOINT_KIND = "vsrl"
     CHECKPOINT_WHAT = "a VSRL checkpoint"
 
-    def __init__(
-        self,
-        task: Task,
-        generator: nn.Module,
-        anchor: nn.Module,
-        settings: SupervisedSettings,
-        adaptive: AdaptiveSettings,
-        curriculum: Curriculum,
-        draw_states: StateDraw,
-        *,
-        max_input_dim: int,
-        bound_options: Mapping[str, Any] | None = None,
-        **kwargs: Any,
-    ) -> None:
+    def __init__(self, task: Task, *args: Any, max_input_dim: int, **kwargs: Any) -> None:
+        """`SupervisedSPVT`'s arguments, plus the largest image size (pixels) that VSRL may
+        verify as one whole input box (`check_whole_input`)."""
         check_whole_input(task, max_input_dim)
-        super().__init__(
-            task, generator, anchor, settings, adaptive, curriculum, draw_states,
-            bound_options=bound_options, **kwargs,
-        )  # fmt: skip
+        super().__init__(task, *args, **kwargs)
+        s = self.settings
         self.whole_task = whole_input_task(task)
+        # over the whole input the box starts saturated: its gradient is the signal
         self.safety = SafetyLoss(
             WholeInputImage(task.image_shape), self.controller, self.whole_task,
-            horizon=curriculum.k_at(0), bounds=settings.bounds, image_eps=0.0,
-            weight=settings.lambda_safety, bound_options=bound_options,
-            skip_saturated=False, coupled=settings.coupled_step,
-        )  # fmt: skip  # over the whole input the box starts saturated: its gradient is the signal
+            horizon=self.curriculum.k_at(0), bounds=s.bounds, image_eps=0.0,
+            weight=s.lambda_safety, bound_options=kwargs.get("bound_options"),
+            skip_saturated=False, coupled=s.coupled_step,
+        )  # fmt: skip
 
     def describe(self) -> str:
         return f"VSRL (whole input region [-1, 1]^{self.whole_task.latent_dim}): " + (

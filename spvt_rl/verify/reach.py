@@ -259,21 +259,11 @@ def check_model_shapes(
             )
 
 
-def action_bounds(
-    generator: nn.Module,
-    controller: nn.Module,
-    task: Task,
-    s_lo: Tensor,
-    s_hi: Tensor,
-    method: str = "crown",
-    image_eps: float = 0.0,
-    **bound_options: Any,
-) -> tuple[Tensor, Tensor]:
-    """Box on the controller output over z in the latent box and s in [s_lo, s_hi]."""
-    a_lo, a_hi, _, _ = step_inputs(
-        generator, controller, task, s_lo, s_hi, method, image_eps, coupled=False,
-        **bound_options,
-    )  # fmt: skip
+def action_bounds(*args: Any, **bound_options: Any) -> tuple[Tensor, Tensor]:
+    """Box on the controller output over z in the latent box and s in [s_lo, s_hi]:
+    `step_inputs(generator, controller, task, s_lo, s_hi, method, image_eps, ...)` without
+    the coupling rows."""
+    a_lo, a_hi, _, _ = step_inputs(*args, coupled=False, **bound_options)
     return a_lo, a_hi
 
 

@@ -97,21 +97,12 @@ def _start_worker(threads: int, parent: int) -> None:
             os._exit(1)
 
 
-def verify_controller(
-    generator: nn.Module,
-    controller: nn.Module,
-    task: Task,
-    states: Tensor,
-    K: int,
-    method: str,
-    **options: Any,
-) -> np.ndarray:
-    """Verified-step counts [N] for point initial states (models already in dtype/device);
-    `options` are `reach_counts`'s (chunk_size, bound_options, reach_options: split_widths,
-    max_pieces, a `pool`, ...). With a pool and a CPU batch the chunks run in its processes;
-    every chunk's counts are the same as in this process (same arithmetic, same order within
-    a chunk)."""
-    return reach_counts(generator, controller, task, states, K, method, **options)[0]
+def verify_controller(*args: Any, **options: Any) -> np.ndarray:
+    """Verified-step counts [N] for point initial states: `reach_counts(generator,
+    controller, task, states, K, method, ...)` without the widths (models already in
+    dtype/device). With a pool and a CPU batch the chunks run in its processes; every chunk's
+    counts are the same as in this process (same arithmetic, same order within a chunk)."""
+    return reach_counts(*args, **options)[0]
 
 
 def reach_counts(
@@ -154,38 +145,18 @@ def reach_counts(
 def _reach_chunk(
     job: tuple, s: Tensor, on_step: Callable[[int], None] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One chunk's verified-step counts and step-0 action widths (here or in a pool process).
-
-    With state splitting, the chunk is first bounded without it (about one piece's cost per
-    state), and only the states those boxes do not verify for all K steps are split. Each
-    count is the larger of the two (sound: each reach alone proves its count), and the states
-    that survive longest, the dearest to split, are often the ones the plain boxes settle."""
+    """One chunk's verified-step counts and step-0 action widths (here or in a pool process)."""
     generator, controller, task, K, method, image_eps, coupled, options = job
-    split = options.get("split_widths") is not None
-    plain = {k: v for k, v in options.items() if k not in SPLIT_OPTIONS}
     result = reach(
         generator, controller, task, s, s, K, method, image_eps, coupled=coupled,
-        on_step=None if split else on_step, **plain,
+        on_step=on_step, **options,
     )  # fmt: skip
-    steps = result.verified_steps
     if K > 0:
         width = (result.action_upper[0] - result.action_lower[0]).amax(dim=1)
         width = torch.where(result.propagated[1], width, float("nan"))
     else:
         width = torch.full_like(s[:, 0], float("nan"))
-    if split:
-        rest = ((steps >= 0) & (steps < K)).nonzero(as_tuple=True)[0]
-        if rest.numel():
-            sub = s.index_select(0, rest)
-            fine = reach(
-                generator, controller, task, sub, sub, K, method, image_eps, coupled=coupled,
-                on_step=on_step, **options,
-            )  # fmt: skip
-            steps = steps.index_copy(0, rest, torch.maximum(steps[rest], fine.verified_steps))
-        elif on_step is not None:
-            for k in range(K):
-                on_step(k)
-    return steps.cpu().numpy(), width.cpu().numpy()
+    return result.verified_steps.cpu().numpy(), width.cpu().numpy()
 
 
 def _in_pool(
@@ -384,10 +355,6 @@ def _soundness_errors(
     return errors
 
 
-#: the `reach` options of state splitting (`reach_options`)
-SPLIT_OPTIONS = ("split_widths", "max_pieces")
-
-
 def reach_options(vcfg: Any) -> dict[str, Any]:
     """`reach` options from the verify config: state-box splitting (none by default)."""
     widths = vcfg.get("split_widths")
@@ -405,10 +372,7 @@ def describe_split(options: Mapping[str, Any] | None) -> str:
         return "none"
     widths = ", ".join("-" if w is None else f"{w:g}" for w in options["split_widths"])
     most = options.get("max_pieces", DEFAULT_MAX_PIECES)
-    return (
-        f"pieces at most ({widths}) wide, <= {most} per state and step, each state's set a "
-        "union of pieces; states that the unsplit boxes verify for all K steps are not split"
-    )
+    return f"pieces at most ({widths}) wide, <= {most} per box and step"
 
 
 def result_line(r: ControllerSPV, K: int) -> str:

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 import torch
 
@@ -223,32 +222,3 @@ def test_authors_models_split_boxes_contain_sampled_closed_loops(carla_reference
     _assert_inside(res, states, outputs)
     width = (res.upper[K] - res.lower[K])[:, 1].sum()
     assert width < (whole.upper[K] - whole.lower[K])[:, 1].sum()
-
-
-def test_verify_splits_only_the_states_the_plain_boxes_leave_undecided(task, monkeypatch):
-    """`reach_counts` with splitting: first the plain reach, then the split reach on the states
-    it does not verify for all K steps; each count is the larger of the two."""
-    import spvt_rl.verify.spv as spv
-
-    gen, ctrl = make_toy_models()
-    s0, _ = _initial_boxes(task, 40, seed=41, radius=[0.0, 0.0])
-    s0[:20, 0] = s0[:20, 0].sign() * 0.5  # towards the lane edge: some fail within K
-    K = 20
-    options = {"split_widths": [None, 0.002], "max_pieces": 8}
-    plain = reach(gen, ctrl, task, s0, s0, K, "crown").verified_steps
-    split = reach(gen, ctrl, task, s0, s0, K, "crown", **options).verified_steps
-    assert (plain == K).any() and (plain < K).any() and (split > plain).any()
-    sizes = []
-    real = spv.reach
-
-    def counting(*args, **kwargs):
-        if kwargs.get("split_widths") is not None:
-            sizes.append(args[3].shape[0])
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(spv, "reach", counting)
-    counts, _ = spv.reach_counts(
-        gen, ctrl, task, s0, K, "crown", reach_options=options, progress=False, chunk_size=40
-    )
-    assert sizes == [int(((plain >= 0) & (plain < K)).sum())]  # only the undecided ones split
-    assert np.array_equal(counts, torch.maximum(plain, split).numpy())

@@ -80,10 +80,11 @@ class DenseOp(AffineOp):
 
 
 @dataclass
-class Conv2dOp(AffineOp):
-    """2-D convolution with zero padding."""
+class _ConvFields(AffineOp):
+    """The fields a convolution and a transposed convolution share."""
 
-    weight: Tensor | None = None  # [out, in/groups, kh, kw]
+    # Conv2d: [out, in/groups, kh, kw]; transposed: [in, out/groups, kh, kw]
+    weight: Tensor | None = None
     bias: Tensor | None = None
     stride: tuple[int, int] = (1, 1)
     padding: tuple[int, int] = (0, 0)
@@ -92,6 +93,11 @@ class Conv2dOp(AffineOp):
     in_shape: tuple[int, ...] = ()
     weight_err: Tensor | None = None  # as in DenseOp
     bias_err: Tensor | None = None
+
+
+@dataclass
+class Conv2dOp(_ConvFields):
+    """2-D convolution with zero padding."""
 
     def forward(self, x: Tensor) -> Tensor:
         return F.conv2d(
@@ -160,19 +166,10 @@ def _conv_error(op, m: Tensor) -> Tensor | None:
 
 
 @dataclass
-class ConvTranspose2dOp(AffineOp):
+class ConvTranspose2dOp(_ConvFields):
     """2-D transposed convolution (the adjoint of a convolution) with zero padding."""
 
-    weight: Tensor | None = None  # [in, out/groups, kh, kw]
-    bias: Tensor | None = None
-    stride: tuple[int, int] = (1, 1)
-    padding: tuple[int, int] = (0, 0)
     output_padding: tuple[int, int] = (0, 0)
-    dilation: tuple[int, int] = (1, 1)
-    groups: int = 1
-    in_shape: tuple[int, ...] = ()
-    weight_err: Tensor | None = None  # as in DenseOp
-    bias_err: Tensor | None = None
 
     def forward(self, x: Tensor) -> Tensor:
         return F.conv_transpose2d(
