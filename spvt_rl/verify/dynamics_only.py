@@ -18,6 +18,7 @@ from torch import Tensor
 from spvt_rl.tasks.base import Task
 from spvt_rl.verify.split import (
     DEFAULT_MAX_PIECES,
+    all_pieces_safe,
     check_split,
     merge_pieces,
     regrid,
@@ -81,17 +82,15 @@ def dynamics_only_reach(
             p_lo, p_hi, owner = pieces
             if owner.numel():
                 n_lo, n_hi = dynamics_only_step(task, p_lo, p_hi)
-                unsafe = torch.zeros(batch, dtype=torch.long, device=owner.device)
-                unsafe = unsafe.index_add(0, owner, (~safe_rows(task, n_lo, n_hi)).long())
                 idx = torch.unique(owner)
-                ok = unsafe[idx] == 0
+                ok = all_pieces_safe(safe_rows(task, n_lo, n_hi), owner, batch)[idx]
                 h_lo, h_hi = merge_pieces(n_lo, n_hi, owner, batch)
                 lo, hi = lo.index_copy(0, idx, h_lo[idx]), hi.index_copy(0, idx, h_hi[idx])
                 steps[idx[ok]] = k + 1
                 active[idx[~ok]] = False
                 keep = active[owner]
                 pieces = (n_lo[keep], n_hi[keep], owner[keep])
-                if widths is not None:
+                if widths is not None and k + 1 < int(K):
                     pieces = regrid(*pieces, widths, max_pieces)
             los.append(lo)
             his.append(hi)

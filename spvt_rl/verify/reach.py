@@ -49,6 +49,7 @@ from spvt_rl.verify.dynamics_only import dynamics_only_reach
 from spvt_rl.verify.fusion import bound_composition
 from spvt_rl.verify.split import (
     DEFAULT_MAX_PIECES,
+    all_pieces_safe,
     check_split,
     merge_pieces,
     regrid,
@@ -337,9 +338,7 @@ def _split_step(bound_step: Callable, task: Task, pieces: tuple, n_boxes: int) -
     boxes, whether every next piece is safe, and the next pieces (`spvt_rl.verify.split`)."""
     p_lo, p_hi, owner = pieces
     a_lo, a_hi, n_lo, n_hi = bound_step(p_lo, p_hi)
-    piece_ok = task.box_is_safe(n_lo, n_hi) & _finite_rows(n_lo, n_hi)
-    unsafe = torch.zeros(n_boxes, dtype=torch.long, device=owner.device)
-    ok = unsafe.index_add(0, owner, (~piece_ok).long()) == 0
+    ok = all_pieces_safe(task.box_is_safe(n_lo, n_hi) & _finite_rows(n_lo, n_hi), owner, n_boxes)
     return (
         *merge_pieces(a_lo, a_hi, owner, n_boxes),
         *merge_pieces(n_lo, n_hi, owner, n_boxes),

@@ -99,6 +99,13 @@ def merge_pieces(lo: Tensor, hi: Tensor, owner: Tensor, n_boxes: int) -> tuple[T
     return out_lo, out_hi
 
 
+def all_pieces_safe(piece_ok: Tensor, owner: Tensor, n_boxes: int) -> Tensor:
+    """Bool [n_boxes]: every piece of box i is safe (piece_ok [P], owner [P]); a box with no
+    piece is True, the caller selects the boxes it stepped."""
+    unsafe = torch.zeros(n_boxes, dtype=torch.long, device=owner.device)
+    return unsafe.index_add(0, owner, (~piece_ok).long()) == 0
+
+
 def regrid(
     lo: Tensor, hi: Tensor, owner: Tensor, widths: Tensor, max_pieces: int
 ) -> tuple[Tensor, Tensor, Tensor]:
