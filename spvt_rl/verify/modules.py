@@ -27,10 +27,7 @@ from torch import Tensor, nn
 from spvt_rl.models.chain import unwrap
 from spvt_rl.models.closed_loop import perception_module
 from spvt_rl.tasks.base import Task
-from spvt_rl.verify.reach import next_box, normalise_method, step_inputs
-
-#: tolerance below which an action box counts as the whole range [-1, 1]
-SATURATION_TOL = 1e-6
+from spvt_rl.verify.reach import SATURATION_TOL, next_box, normalise_method, step_inputs
 
 
 class _BoundModule(TensorDictModuleBase):

@@ -59,6 +59,10 @@ from spvt_rl.verify.split import (
 METHODS = ("ibp", "crown", "crown-ibp", "alpha-crown")
 
 
+#: tolerance below which an action box counts as the whole output range
+SATURATION_TOL = 1e-6
+
+
 @dataclass
 class ReachResult:
     """Per-step state boxes [K+1, B, state_dim], action boxes [K, B, action_dim], the mask of
@@ -381,6 +385,7 @@ def reach(
     max_pieces: int = DEFAULT_MAX_PIECES,
     on_step: Callable[[int], None] | None = None,
     stop_when_decided: bool = False,
+    stop_when_saturated: bool = False,
     **bound_options: Any,
 ) -> ReachResult:
     """K steps of sound reachable boxes from [s0_lo, s0_hi] ([B, state_dim]); see the module
@@ -393,18 +398,28 @@ def reach(
     (any action, `spvt_rl.verify.dynamics_only`) stays safe up to step K, from the initial box
     or a later one, the state is safe for K steps under every controller: it counts K and is
     bounded no further (sound; its boxes after that step are not computed, `propagated` is
-    False there)."""
+    False there). `stop_when_saturated`: once a state's action box is the whole output range
+    in every dimension, the controller constrains nothing at that step; its remaining steps
+    are counted by the dynamics-only reach from its next box, and it is bounded no further.
+    Sound, and never more steps than the full reach (whose later action boxes lie inside the
+    range and whose steps are at least as tight as the interval step), at the cost of the
+    rare state whose later bound passes would narrow again; not with `split_widths`."""
     _check_inputs(task, s0_lo, s0_hi, K)
     _check_eval_mode(generator, controller)
     check_controller_output(controller, task)
     check_model_shapes(task, generator, controller, dtype=s0_lo.dtype, device=s0_lo.device)
     method = normalise_method(method)
     split = check_split(split_widths, task.state_dim, max_pieces)
+    if stop_when_saturated and split is not None:
+        raise ValueError(
+            "stop_when_saturated (verify.skip_saturated) does not combine with state splitting "
+            "(split_widths): a saturated state's remaining steps come from its box, not its pieces"
+        )
     with torch.set_grad_enabled(keep_graph and torch.is_grad_enabled()):
         return _reach(
             generator, controller, task, s0_lo, s0_hi, int(K), method, image_eps,
             on_step, bool(coupled), (split, int(max_pieces)), bound_options,
-            bool(stop_when_decided),
+            (bool(stop_when_decided), bool(stop_when_saturated)),
         )  # fmt: skip
 
 
@@ -421,10 +436,27 @@ def _stop_decided(task, lo, hi, rows, remaining, split, steps, active, K) -> Non
     active[decided] = False
 
 
+def _stop_saturated(task, rows, a_lo, a_hi, n_lo, n_hi, k, K, steps, active) -> None:
+    """Rows (safe after step k + 1, action boxes [R, a], next boxes [R, n]) whose action box
+    is the whole output range: count k + 1 plus the dynamics-only steps from the next box,
+    stop bounding them (in place)."""
+    low, high = task.output_range
+    tol = SATURATION_TOL * max(1.0, abs(float(low)), abs(float(high)))
+    full = ((a_lo <= float(low) + tol) & (a_hi >= float(high) - tol)).all(dim=1)
+    if not bool(full.any()):
+        return
+    sel = full.nonzero(as_tuple=True)[0]
+    if k + 1 < K:
+        rest = dynamics_only_reach(task, n_lo[sel], n_hi[sel], K - k - 1).verified_steps
+        steps[rows[sel]] = k + 1 + rest.clamp(min=0)
+    active[rows[sel]] = False
+
+
 def _reach(
     generator, controller, task, s0_lo, s0_hi, K, method, image_eps, on_step, coupled, split,
-    opts, stop_when_decided,
+    opts, stops,
 ):  # fmt: skip
+    stop_when_decided, stop_when_saturated = stops
     batch, device = s0_lo.shape[0], s0_lo.device
     lo, hi = s0_lo, s0_hi
     active = task.box_is_safe(lo, hi) & _finite_rows(lo, hi)
@@ -485,6 +517,12 @@ def _reach(
         masks.append(mask)
         steps[idx[ok]] = k + 1
         active[idx[~ok]] = False
+        if stop_when_saturated:
+            safe = ok.nonzero(as_tuple=True)[0]
+            _stop_saturated(
+                task, idx[safe], a_lo[safe], a_hi[safe], n_lo[safe], n_hi[safe], k, K, steps,
+                active,
+            )  # fmt: skip
         if stop_when_decided and k + 1 < K:
             _stop_decided(task, lo, hi, idx[ok], K - k - 1, split, steps, active, K)
         if pieces is not None and k + 1 < K:

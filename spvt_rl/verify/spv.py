@@ -237,6 +237,7 @@ def run_spv(
     reach_options: Mapping[str, Any] | None = None,
     workers: int | str | None = 1,
     skip_decided: bool = True,
+    skip_saturated: bool = False,
 ) -> dict[str, ControllerSPV]:
     """SPV of every controller on the same SI initial states [N, state_dim]; writes
     spv_steps.csv, spv_curve.csv, spv_curve.png, summary.md and spv_summary.json into `out_dir`
@@ -250,6 +251,9 @@ def run_spv(
     is safe under *any* action sequence, so under every controller: it counts K and is bounded
     no further. Sound; the same certificate or a
     better one, at a fraction of the cost where the dynamics decide many states.
+    `skip_saturated` (`reach(stop_when_saturated=True)`): a state whose action box is the
+    whole output range counts its remaining steps by the dynamics-only reach (sound, never
+    more steps than the full reach; for generators whose bounds saturate, such as diffusion).
     `falsify_options=None` uses the defaults; `{"enabled": False}` skips falsification. Raises
     `SoundnessError` (after writing the files) if a verified state is falsified.
     """
@@ -282,7 +286,8 @@ def run_spv(
                 gen, ctrl, task, states, K, method, image_eps=image_eps, chunk_size=chunk_size,
                 bound_options=bound_options, progress=progress, desc=f"reach {name}",
                 coupled=coupled, pool=pool,
-                reach_options={**dict(reach_options or {}), "stop_when_decided": skip_decided},
+                reach_options={**dict(reach_options or {}), "stop_when_decided": skip_decided,
+                              "stop_when_saturated": skip_saturated},
             )  # fmt: skip
             seconds = {"reach": time.perf_counter() - t0}
             if pool is None:  # (the pool's processes' CPU time is not this process's)
@@ -322,6 +327,11 @@ def run_spv(
                 "alone keep safe to step K are bounded no further)"
                 if skip_decided
                 else "not skipped (every state's controller reach is bounded)"
+            ),
+            "saturated action boxes": (
+                "the whole output range: remaining steps from the dynamics-only reach"
+                if skip_saturated
+                else "bounded like the rest"
             ),
             "dtype": str(dtype).replace("torch.", ""),
             "device": str(device),

@@ -171,6 +171,7 @@ def run_training(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
             coupled=bool(cfg.verify.get("coupled_step", True)),
             reach_options=reach_options(cfg.verify), workers=cfg.verify.get("workers", "auto"),
             skip_decided=bool(cfg.verify.skip_decided),
+            skip_saturated=bool(cfg.verify.skip_saturated),
             settings={
                 "initial states": spv_source,
                 "training": f"{cfg.trainer.kind}, {trainer.describe()}",

@@ -75,6 +75,7 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
         reach_options=reach_options(vcfg),
         workers=vcfg.get("workers", "auto"),
         skip_decided=bool(vcfg.skip_decided),
+        skip_saturated=bool(vcfg.skip_saturated),
         settings={
             "initial states": source,
             "controllers": ", ".join(controllers),

@@ -244,3 +244,73 @@ def test_reach_stops_where_the_dynamics_decide(toy_task, toy_models):
                 z = toy_task.sample_latent(states.shape[0], g).to(F64)
                 s = toy_task.step(s, ctrl(gen(z, toy_task.condition(s))))
                 assert bool(toy_task.box_is_safe(s, s)[torch.as_tensor(b == K)].all())
+
+
+def _saturated(result, tol=1e-6):
+    """[K, B]: step k's action box is the whole range [-1, 1] (where it was bounded)."""
+    full = (result.action_lower <= -1 + tol) & (result.action_upper >= 1 - tol)
+    return full.all(dim=2) & result.propagated[1:]
+
+
+def test_reach_counts_saturated_states_by_the_dynamics(toy_task, steered_models):
+    """`stop_when_saturated`: where every action box is the whole range (bang-bang on z) the
+    controller reach ends after its first bound pass with exactly the full reach's counts,
+    which are the dynamics-only counts."""
+    gen, ctrl = bang_bang(steered_models)
+    states = _states(toy_task, 40)
+    K = 15
+    full = reach(gen, ctrl, toy_task, states, states, K, "crown")
+    fast = reach(gen, ctrl, toy_task, states, states, K, "crown", stop_when_saturated=True)
+    assert _saturated(full)[0].all()
+    assert torch.equal(fast.verified_steps, full.verified_steps)
+    dyn = dynamics_only_reach(toy_task, states, states, K).verified_steps
+    assert torch.equal(fast.verified_steps, dyn)
+    assert int(fast.propagated[2:].sum()) == 0 < int(full.propagated[2:].sum())
+
+
+def test_saturated_stop_is_sound_and_never_counts_more(toy_task, steered_models):
+    """Steering tanh(8 (sum z + 2 d)): its action box over the latent box is the whole range
+    near the lane centre and narrower off it. Never more steps than the full reach, the same
+    count where no action box saturated, and no sampled closed loop leaves the safe set
+    within a state's count."""
+    gen, ctrl = steered_models
+    with torch.no_grad():
+        ctrl.network[0].weight.fill_(8.0 / 16)
+        gen.model[0].weight[:, 3] = 2.0  # every pixel: sum z + 2 d
+    centre = _states(toy_task, 48, seed=3)
+    radius = torch.tensor([0.02, 0.004], dtype=F64)
+    lo, hi = centre - radius, centre + radius
+    K = 14
+    full = reach(gen, ctrl, toy_task, lo, hi, K, "crown")
+    fast = reach(gen, ctrl, toy_task, lo, hi, K, "crown", stop_when_saturated=True)
+    sat = _saturated(full).any(dim=0)
+    assert 0 < int(sat.sum()) < len(sat)  # the check needs both kinds of state
+    a, b = full.verified_steps, fast.verified_steps
+    assert (b <= a).all() and torch.equal(a[~sat], b[~sat])
+    g = torch.Generator().manual_seed(11)
+    with torch.no_grad():
+        for _ in range(16):
+            s = lo + torch.rand(lo.shape, generator=g, dtype=F64) * (hi - lo)
+            for k in range(K):
+                z = toy_task.sample_latent(s.shape[0], g).to(F64)
+                s = toy_task.step(s, ctrl(gen(z, toy_task.condition(s))))
+                inside = b >= k + 1
+                assert bool(toy_task.box_is_safe(s, s)[inside].all())
+
+
+def test_saturated_stop_refuses_state_splitting(toy_task, toy_models):
+    gen, ctrl = toy_models
+    states = _states(toy_task, 4)
+    with pytest.raises(ValueError, match="does not combine with state splitting"):
+        reach(gen, ctrl, toy_task, states, states, 3, "crown", split_widths=SPLIT,
+              stop_when_saturated=True)  # fmt: skip
+
+
+def test_run_spv_skip_saturated_reports_it(toy_task, steered_models, tmp_path):
+    gen, ctrl = bang_bang(steered_models)
+    states = _states(toy_task, 24)
+    r = run_spv(gen, {"bang": ctrl}, toy_task, states, 10, "crown", tmp_path, progress=False,
+                skip_saturated=True)["bang"]  # fmt: skip
+    assert np.array_equal(r.verified_steps, r.dynamics_only_steps)
+    summary = (tmp_path / "summary.md").read_text()
+    assert "saturated action boxes: the whole output range" in summary
