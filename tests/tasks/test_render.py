@@ -198,3 +198,19 @@ def test_scene_builder_is_dm_control_mjcf() -> None:
     with pytest.raises(RuntimeError, match="already written"):
         m.batch("ground")
     assert "<mujoco" in build_minicity_xml()
+
+
+def test_scene_appearance_comes_from_the_table() -> None:
+    """Textures and materials are data (`appearance.yaml`): a scene gets every entry of its
+    table in order, and an unknown scene is an error that names it."""
+    from spvt_rl.tasks.scenes.mjcf import Mjcf, appearance_table
+
+    table = appearance_table()
+    assert {"runway", "towns", "minicity", "neighbourhood"} <= set(table)
+    m = Mjcf("probe")
+    m.appearance("minicity")
+    assets = m.mjcf_model.asset
+    assert [t.name for t in assets.find_all("texture")] == list(table["minicity"]["textures"])
+    assert [t.name for t in assets.find_all("material")] == list(table["minicity"]["materials"])
+    with pytest.raises(KeyError, match="no scene 'moon'"):
+        Mjcf("probe").appearance("moon")

@@ -32,42 +32,7 @@ MAT_MATS = ("mat_foam", "mat_vinyl")
 
 
 def build_minicity_xml() -> str:
-    m = Mjcf("minicity", offwidth=2048, offheight=1024)
-    m.set_view(near=0.02, far=600.0, extent=100.0)
-    m.headlight()
-    m.texture(
-        "floor",
-        builtin="checker",
-        rgb1=(0.72, 0.72, 0.7),
-        rgb2=(0.66, 0.66, 0.64),
-        mark="edge",
-        markrgb=(0.5, 0.5, 0.5),
-        size=64,
-    )
-    m.texture(
-        "foam",
-        builtin="checker",
-        rgb1=(0.16, 0.17, 0.2),
-        rgb2=(0.14, 0.15, 0.18),
-        mark="random",
-        markrgb=(0.22, 0.22, 0.25),
-        random=0.05,
-        size=128,
-    )
-    m.texture(
-        "vinyl",
-        builtin="flat",
-        rgb1=(0.2, 0.2, 0.21),
-        mark="random",
-        markrgb=(0.26, 0.26, 0.27),
-        random=0.1,
-        size=128,
-    )
-    m.material("floor", texture="floor")
-    m.material("mat_foam", texture="foam")
-    m.material("mat_vinyl", texture="vinyl")
-    m.sun()
-    m.camera()
+    m = Mjcf.scene("minicity", "minicity", near=0.02, far=600.0, extent=100.0)
     x0, x1, y0, y1, height = HALL
 
     # hall: floor, walls, ceiling with light panels, tables and shelves along the walls

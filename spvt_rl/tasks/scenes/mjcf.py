@@ -14,12 +14,24 @@ low-poly ellipsoids with explicit faces and normals), and primitive tessellation
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
+from pathlib import Path
 
+import yaml
 from dm_control import mjcf
 
 Vec = Sequence[float]
+
+#: each scene's textures and materials, as data (one line each)
+APPEARANCE_FILE = Path(__file__).with_name("appearance.yaml")
+
+
+@functools.cache
+def appearance_table() -> dict[str, dict[str, dict[str, dict]]]:
+    """{scene: {"textures": {name: attrs}, "materials": {name: attrs}}} from APPEARANCE_FILE."""
+    return yaml.safe_load(APPEARANCE_FILE.read_text())
 
 
 def fmt(value: object) -> str:
@@ -71,6 +83,20 @@ class Mjcf:
         self._batches: dict[str, MeshBatch] = {}
         self._flushed: set[str] = set()
 
+    @classmethod
+    def scene(
+        cls, model_name: str, appearance: str, *, near: float, far: float, extent: float
+    ) -> Mjcf:
+        """A scene's start: 2048 x 1024 offscreen buffer, clipping planes, the ambient headlight,
+        the `appearance` table's textures and materials, the sun and the camera."""
+        m = cls(model_name, offwidth=2048, offheight=1024)
+        m.set_view(near=near, far=far, extent=extent)
+        m.headlight()
+        m.appearance(appearance)
+        m.sun()
+        m.camera()
+        return m
+
     # ---- visual ------------------------------------------------------------------------------
     def set_view(self, *, near: float, far: float, extent: float = 100.0) -> None:
         """Clipping planes in metres (MuJoCo stores them as fractions of the model extent)."""
@@ -86,6 +112,16 @@ class Mjcf:
         )
 
     # ---- assets ------------------------------------------------------------------------------
+    def appearance(self, scene: str) -> None:
+        """Add `scene`'s textures, then its materials, from `appearance.yaml` in its order."""
+        table = appearance_table()
+        if scene not in table:
+            raise KeyError(f"no scene {scene!r} in {APPEARANCE_FILE.name}; known: {sorted(table)}")
+        for name, attrs in table[scene].get("textures", {}).items():
+            self.texture(name, **attrs)
+        for name, attrs in table[scene].get("materials", {}).items():
+            self.material(name, **attrs)
+
     def texture(
         self,
         name: str,

@@ -41,53 +41,7 @@ GRASS_MATS = ("lawn", "lawn_dry")
 
 
 def build_neighbourhood_xml(obstacle=OBSTACLE) -> str:
-    m = Mjcf("neighbourhood", offwidth=2048, offheight=1024)
-    m.set_view(near=0.05, far=2000.0, extent=200.0)
-    m.headlight()
-    m.texture(
-        "lawn",
-        builtin="checker",
-        rgb1=(0.3, 0.5, 0.2),
-        rgb2=(0.27, 0.46, 0.18),
-        mark="random",
-        markrgb=(0.22, 0.38, 0.14),
-        random=0.25,
-        size=128,
-    )
-    m.texture(
-        "lawn_dry",
-        builtin="checker",
-        rgb1=(0.5, 0.5, 0.28),
-        rgb2=(0.45, 0.47, 0.25),
-        mark="random",
-        markrgb=(0.35, 0.4, 0.2),
-        random=0.25,
-        size=128,
-    )
-    m.texture(
-        "street",
-        builtin="flat",
-        rgb1=(0.3, 0.3, 0.31),
-        mark="random",
-        markrgb=(0.4, 0.4, 0.4),
-        random=0.1,
-        size=128,
-    )
-    m.texture(
-        "bricks",
-        builtin="checker",
-        rgb1=(0.62, 0.25, 0.18),
-        rgb2=(0.55, 0.22, 0.16),
-        mark="edge",
-        markrgb=(0.75, 0.7, 0.65),
-        size=32,
-    )
-    m.material("lawn", texture="lawn")
-    m.material("lawn_dry", texture="lawn_dry")
-    m.material("street", texture="street")
-    m.material("bricks", texture="bricks")
-    m.sun()
-    m.camera()
+    m = Mjcf.scene("neighbourhood", "neighbourhood", near=0.05, far=2000.0, extent=200.0)
     rng = np.random.default_rng(11)
 
     m.batch("grass", material="lawn").grid(

@@ -25,83 +25,8 @@ VEHICLE_COLOURS = [(0.9, 0.9, 0.85), (0.95, 0.75, 0.1), (0.8, 0.15, 0.1), (0.2, 
 AIRCRAFT_COLOURS = [(0.95, 0.95, 0.95), (0.85, 0.85, 0.9), (0.6, 0.1, 0.1), (0.2, 0.25, 0.5)]
 
 
-def _textures(m: Mjcf) -> None:
-    m.texture("sky", kind="skybox", builtin="flat", rgb1=(0.8, 0.85, 0.95), size=8)
-    m.texture(
-        "concrete",
-        builtin="checker",
-        rgb1=(0.62, 0.62, 0.6),
-        rgb2=(0.58, 0.58, 0.56),
-        mark="edge",
-        markrgb=(0.45, 0.45, 0.45),
-        size=64,
-    )
-    m.texture(
-        "asphalt",
-        builtin="flat",
-        rgb1=(0.25, 0.25, 0.26),
-        mark="random",
-        markrgb=(0.4, 0.4, 0.4),
-        random=0.15,
-        size=128,
-    )
-    m.texture(
-        "weathered",
-        builtin="checker",
-        rgb1=(0.42, 0.42, 0.41),
-        rgb2=(0.36, 0.36, 0.35),
-        mark="random",
-        markrgb=(0.2, 0.2, 0.2),
-        random=0.08,
-        size=128,
-    )
-    m.texture(
-        "grass1",
-        builtin="checker",
-        rgb1=(0.25, 0.45, 0.18),
-        rgb2=(0.3, 0.5, 0.2),
-        mark="random",
-        markrgb=(0.2, 0.35, 0.12),
-        random=0.3,
-        size=128,
-    )
-    m.texture(
-        "grass2",
-        builtin="flat",
-        rgb1=(0.55, 0.5, 0.3),
-        mark="random",
-        markrgb=(0.4, 0.42, 0.2),
-        random=0.3,
-        size=128,
-    )
-    m.texture(
-        "grass3",
-        builtin="checker",
-        rgb1=(0.15, 0.3, 0.12),
-        rgb2=(0.2, 0.33, 0.14),
-        mark="random",
-        markrgb=(0.1, 0.2, 0.08),
-        random=0.3,
-        size=128,
-    )
-    m.material("runway_concrete", texture="concrete")
-    m.material("runway_asphalt", texture="asphalt")
-    m.material("runway_weathered", texture="weathered")
-    m.material("grass_fine", texture="grass1")
-    m.material("grass_dry", texture="grass2")
-    m.material("grass_dark", texture="grass3")
-    m.material("paint", rgba=(0.95, 0.95, 0.95, 1))
-    m.material("shoulder", texture="asphalt")
-    m.material("rubber", rgba=(0.05, 0.05, 0.05, 0.3))
-
-
 def build_runway_xml(wrap: float) -> str:
-    m = Mjcf("runway", offwidth=2048, offheight=1024)
-    m.set_view(near=0.1, far=6000.0, extent=1000.0)
-    m.headlight()
-    _textures(m)
-    m.sun()
-    m.camera()
+    m = Mjcf.scene("runway", "runway", near=0.1, far=6000.0, extent=1000.0)
     rng = np.random.default_rng(3)
 
     # ground, runway surface, shoulders, rubber band: textured quads (recoloured per frame)

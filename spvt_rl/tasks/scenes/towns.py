@@ -77,61 +77,6 @@ TOWNS = (
 )  # fmt: skip
 
 
-def _textures(m: Mjcf) -> None:
-    m.texture(
-        "asphalt1",
-        builtin="flat",
-        rgb1=(0.3, 0.3, 0.31),
-        mark="random",
-        markrgb=(0.42, 0.42, 0.42),
-        random=0.12,
-        size=128,
-    )
-    m.texture(
-        "asphalt2",
-        builtin="checker",
-        rgb1=(0.36, 0.36, 0.35),
-        rgb2=(0.33, 0.33, 0.33),
-        mark="random",
-        markrgb=(0.22, 0.22, 0.22),
-        random=0.1,
-        size=128,
-    )
-    m.texture(
-        "asphalt3",
-        builtin="checker",
-        rgb1=(0.27, 0.27, 0.28),
-        rgb2=(0.34, 0.34, 0.34),
-        mark="edge",
-        markrgb=(0.2, 0.2, 0.2),
-        size=64,
-    )
-    m.texture(
-        "ground",
-        builtin="checker",
-        rgb1=(0.9, 0.9, 0.9),
-        rgb2=(0.8, 0.8, 0.8),
-        mark="random",
-        markrgb=(0.6, 0.6, 0.6),
-        random=0.3,
-        size=128,
-    )
-    m.texture(
-        "paving",
-        builtin="checker",
-        rgb1=(0.75, 0.74, 0.72),
-        rgb2=(0.68, 0.67, 0.65),
-        mark="edge",
-        markrgb=(0.55, 0.55, 0.55),
-        size=32,
-    )
-    m.material("asphalt_fine", texture="asphalt1")
-    m.material("asphalt_worn", texture="asphalt2")
-    m.material("asphalt_patched", texture="asphalt3")
-    m.material("verge", texture="ground")
-    m.material("pavement", texture="paving")
-
-
 def _car(b: MeshBatch, dark: MeshBatch, length: float = 4.4) -> None:
     half = length / 2
     b.box((-half, -0.9, 0.3), (half, 0.9, 1.0))
@@ -140,12 +85,7 @@ def _car(b: MeshBatch, dark: MeshBatch, length: float = 4.4) -> None:
 
 
 def build_town_xml(spec: TownSpec) -> str:
-    m = Mjcf(f"town_{spec.name}", offwidth=2048, offheight=1024)
-    m.set_view(near=0.1, far=3000.0, extent=500.0)
-    m.headlight()
-    _textures(m)
-    m.sun()
-    m.camera()
+    m = Mjcf.scene(f"town_{spec.name}", "towns", near=0.1, far=3000.0, extent=500.0)
     rng = np.random.default_rng(spec.seed)
     xs = [START, END]
     right_edge = -HALF  # right edge line
