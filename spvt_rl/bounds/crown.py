@@ -90,6 +90,8 @@ class Propagator:
         self._act_bud: dict[int, Tensor] = {}  # ... and of the cached relaxations
         self._relax: dict[int, Relaxation] = {}
         self._ancestors: dict[int, list[int]] = {}
+        # nodes whose known bounds are within their CROWN bounds at every neuron
+        self._crowned: set[int] = set()
         self.stats: dict[str, int] = {"rows": 0}
         chain = find_chain(graph) if settings.fast_path else None
         self.chain = (
@@ -141,7 +143,7 @@ class Propagator:
                 self.known[i] = ibp
         out = self.graph.output
         lo, hi = self.known[out] if plain is None else plain[out]
-        if s.final != "ibp":
+        if s.final != "ibp" and not (plain is None and self._final_is_ibp(out)):
             rows = self.ops[out].shape
             n = _numel(rows)
             c_lo, c_hi = self.final_bounds(out, n)
@@ -155,6 +157,26 @@ class Propagator:
         if self.input_rows is not None:
             self.extra = self.input_row_bounds(out, lo, hi)
         return lo, hi
+
+    def _final_is_ibp(self, out: int) -> bool:
+        """True when the output is a monotone activation whose input has CROWN bounds at every
+        neuron, and the result is intersected with the activation applied to those bounds
+        (`intersect`, with the intermediate bounds intersected too): then the CROWN bound
+        through the output's relaxation is never the tighter one.
+
+        (The upper line a x + b of the output's relaxation lies above act on the input's
+        known bounds [l, u], so its maximum over [l, u] is at least act(u); CROWN bounds the
+        output by the maximum of that line over the input's own CROWN bounds, which contain
+        [l, u]. So the intersection keeps act(u), and the output's backward pass can be
+        skipped, at no cost in tightness beyond rounding; the lower bound likewise.)"""
+        s = self.settings
+        op = self.ops[out]
+        return (
+            s.intersect
+            and s.final == "crown"
+            and isinstance(op, ActivationOp)
+            and op.inputs[0] in self._crowned
+        )
 
     def input_row_bounds(self, out: int, lo: Tensor, hi: Tensor) -> Interval:
         """Bounds on the rows y_r = f(x)[index_r] + sum_k <W_k[r], x_k> (`InputRows`).
@@ -215,6 +237,7 @@ class Propagator:
         """CROWN bounds of pre-activation node `i` (only unstable neurons if it feeds ReLUs)."""
         s = self.settings
         if box_exact(self.graph, i):
+            self._crowned.add(i)
             return ibp  # one affine map of the input box: IBP is exact
         lo, hi = ibp
         shape = lo.shape
@@ -253,6 +276,7 @@ class Propagator:
             if s.crown_max_neurons is not None and n > s.crown_max_neurons:
                 return ibp
             new_lo, new_hi = self.all_bounds(i, n)
+            self._crowned.add(i)
         if s.intersect_intermediate:
             new_lo, new_hi = torch.maximum(new_lo, lo_f), torch.minimum(new_hi, hi_f)
         return new_lo.reshape(shape), new_hi.reshape(shape)
