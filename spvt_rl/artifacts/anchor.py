@@ -29,7 +29,7 @@ from torch import Tensor, nn
 
 from spvt_rl.artifacts.dataset import dataset_key, ensure_dataset, imitation_data_config
 from spvt_rl.artifacts.generator import ensure_generator, generator_stage
-from spvt_rl.artifacts.run_copy import copy_into_run, task_to_publish
+from spvt_rl.artifacts.run_copy import publish_stage
 from spvt_rl.config import sibling_config, to_container
 from spvt_rl.data import dataset as ds
 from spvt_rl.loggers import close_logger, make_logger
@@ -343,18 +343,15 @@ def write_rollout_summary(cfg: DictConfig, task: Task, controller: nn.Module, ou
 def publish_anchor(cfg: DictConfig, out_dir: Path) -> Path | None:
     """Build or reuse the anchor stage; copy its summary files into the run directory `out_dir`
     (the body of `python -m spvt_rl.pretrain`). None for tasks that ship their anchor."""
-    out_dir = Path(out_dir)
-    task = task_to_publish(cfg, out_dir, "anchor")
-    if task is None:
-        return None
-    t0 = time.perf_counter()
-    path = anchor_artifact(cfg, log_dir=out_dir)
     files = (ROLLOUT_FILE, ROLLOUT_MD, EPISODES_FILE, HISTORY_FILE, "info.json")
-    copy_into_run(path, out_dir, files, cfg)
+    published = publish_stage(cfg, out_dir, "anchor", anchor_artifact, files)
+    if published is None:
+        return None
+    task, path, seconds = published
     summary = json.loads((path / ROLLOUT_FILE).read_text())
     log.info(
         f"anchor {task.name}: mean episode reward {summary['mean_reward']:.2f} over "
         f"{summary['episodes']} true-camera episodes, stayed safe in {summary['stayed_safe']}/"
-        f"{summary['episodes']} ({time.perf_counter() - t0:.1f} s) -> {path}"
+        f"{summary['episodes']} ({seconds:.1f} s) -> {path}"
     )
     return path

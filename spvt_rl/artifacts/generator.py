@@ -29,7 +29,7 @@ from omegaconf import DictConfig
 from torch import Tensor, nn
 
 from spvt_rl.artifacts.dataset import dataset_key, ensure_dataset
-from spvt_rl.artifacts.run_copy import copy_into_run, task_to_publish
+from spvt_rl.artifacts.run_copy import publish_stage
 from spvt_rl.config import sibling_config, to_container
 from spvt_rl.data import dataset as ds
 from spvt_rl.loggers import close_logger, log_scalars, make_logger
@@ -448,13 +448,11 @@ def _check_transfer(arch: Mapping[str, Any], task: Task, dim: int, source: str) 
 def publish_generator(cfg: DictConfig, out_dir: Path) -> Path:
     """Build or reuse the generator stage; copy its metrics and PNG into the run directory
     `out_dir` (the body of `python -m spvt_rl.fit_generator`)."""
-    out_dir = Path(out_dir)
-    task = task_to_publish(cfg, out_dir, "generator")
-    if task is None:
-        return out_dir
-    t0 = time.perf_counter()
-    path = generator_artifact(cfg, log_dir=out_dir)
-    copy_into_run(path, out_dir, (METRICS_FILE, PREVIEW_FILE, HISTORY_FILE), cfg)
+    files = (METRICS_FILE, PREVIEW_FILE, HISTORY_FILE)
+    published = publish_stage(cfg, out_dir, "generator", generator_artifact, files)
+    if published is None:
+        return Path(out_dir)
+    task, path, seconds = published
     metrics = json.loads((path / METRICS_FILE).read_text())
     if metrics.get("kind") == "diffusion":
         summary = (
@@ -467,5 +465,5 @@ def publish_generator(cfg: DictConfig, out_dir: Path) -> Path:
             f"held-out recon MSE {metrics['recon_mse']:.5f}, best-of-{int(metrics['k'])} MSE "
             f"{metrics['best_of_k_mse']:.5f}, mean-image baseline {metrics['mean_image_mse']:.5f}"
         )
-    log.info(f"generator {task.name}: {summary} ({time.perf_counter() - t0:.1f} s) -> {path}")
+    log.info(f"generator {task.name}: {summary} ({seconds:.1f} s) -> {path}")
     return path

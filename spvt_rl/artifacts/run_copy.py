@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import logging
 import shutil
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -35,3 +36,23 @@ def copy_into_run(artifact: Path, out_dir: Path, files: Sequence[str], cfg: Dict
             shutil.copy2(artifact / name, out_dir / name)
     (out_dir / "artifact.txt").write_text(f"{artifact}\n")
     OmegaConf.save(cfg, out_dir / "config.yaml")
+
+
+def publish_stage(
+    cfg: DictConfig,
+    out_dir: Path,
+    stage: str,
+    build: Callable[..., Path],
+    files: Sequence[str],
+) -> tuple[Task, Path, float] | None:
+    """The body of a `publish_*`: build or reuse the stage (`build(cfg, log_dir=out_dir)`), copy
+    its summary `files` into `out_dir`; (task, artifact folder, seconds), or None when the task
+    ships its own `stage`."""
+    out_dir = Path(out_dir)
+    task = task_to_publish(cfg, out_dir, stage)
+    if task is None:
+        return None
+    t0 = time.perf_counter()
+    path = build(cfg, log_dir=out_dir)
+    copy_into_run(path, out_dir, files, cfg)
+    return task, path, time.perf_counter() - t0
