@@ -6,6 +6,12 @@ Cases:
   drone  a drone-sized CNN generator (7-dim state + 10-dim latent -> 64x64, base 24 channels,
          2 residual blocks, BatchNorm2d, ConvTranspose2d; the project's CNNGenerator) followed by
          an MLP controller (512, 512, 512, 100) -> 4, batch 32;
+  drone-task
+         the drone task's own trained pair (`--drone-generator`, `--drone-controller`: the
+         generator.pt and anchor.pt of its stage cache or of a run), float32 as the safety
+         loss uses it, point states from the task's initial distribution, z in its latent
+         box, the task's crown_max_neurons (16); the table adds the median action width
+         (max over the 4 outputs; the whole range is 2);
   additive, additive-fused
          a lane-sized AdditiveLatentGenerator(scene_activation="none", hidden (256, 256),
          condition 6, latent 10, 8x16 images) + MLPController (128, 64, 32, 8) -> 1, random
@@ -53,7 +59,9 @@ METHODS = ("ibp", "crown", "crown-ibp", "alpha-crown")
 # Drone case: CROWN intermediate bounds for its conv layers (6k-25k neurons, each a backward
 # pass through the whole generator) would take hours, so CROWN keeps IBP bounds for layers
 # with more than 128 unstable neurons and alpha-CROWN optimises over IBP intermediates.
-CASES = ("carla", "drone", "additive", "additive-fused")
+CASES = ("carla", "drone", "drone-task", "additive", "additive-fused")
+#: the drone task's own setting (conf/task/drone.yaml, crown_max_neurons 16)
+DRONE_TASK_OPTIONS = {"crown": {"crown_max_neurons": 16}, "crown-ibp": {"crown_max_neurons": 16}}
 DRONE_METHOD_OPTIONS = {
     "crown": {"crown_max_neurons": 128},
     "alpha-crown": {"intermediate": "ibp"},
@@ -116,6 +124,24 @@ def _drone_case(batch: int):
     return module, (z_lo, s - half), (z_hi, s + half)
 
 
+def _drone_task_case(batch: int, generator: str, controller: str):
+    import torch
+
+    from spvt_rl.config import compose_with
+    from spvt_rl.models.checkpoint import load_module
+    from spvt_rl.models.closed_loop import perception_module
+    from spvt_rl.tasks import make_task
+
+    if not (generator and controller):
+        raise SystemExit("drone-task needs --drone-generator and --drone-controller")
+    task = make_task(compose_with({"task": "drone"}, {}).task)
+    g, c = load_module(generator).float().eval(), load_module(controller).float().eval()
+    s = task.sample_initial_states(batch, torch.Generator().manual_seed(0)).float()
+    c_lo, c_hi = task.condition_bounds(s, s)
+    z_lo, z_hi = task.latent_box(batch, device=s.device, dtype=s.dtype)
+    return perception_module(g, c, task.latent_bound), (z_lo, c_lo), (z_hi, c_hi)
+
+
 def _additive_case(batch: int, fused: bool):
     import torch
 
@@ -146,6 +172,8 @@ def worker(args: argparse.Namespace) -> None:
         module, lo, hi = _carla_case(Path(args.reference_dir), args.batch)
     elif args.case == "drone":
         module, lo, hi = _drone_case(args.batch)
+    elif args.case == "drone-task":
+        module, lo, hi = _drone_task_case(args.batch, args.drone_generator, args.drone_controller)
     else:
         module, lo, hi = _additive_case(args.batch, fused=args.case == "additive-fused")
     module = module.to(device)
@@ -176,6 +204,8 @@ def worker(args: argparse.Namespace) -> None:
                 "seconds": min(times),
                 "peak_mb": peak,
                 "mean_width": float((ub - lb).mean()),
+                "median_max_width": float((ub - lb).flatten(1).amax(1).median()),
+                "median_ms_per_sample": sorted(times)[len(times) // 2] / batch * 1e3,
             }
         )
     )
@@ -308,7 +338,8 @@ def _lirpa_compare(args: argparse.Namespace) -> None:
 
 
 def _batch(args: argparse.Namespace, case: str) -> int:
-    return {"carla": args.carla_batch, "drone": args.drone_batch}.get(case, args.additive_batch)
+    batches = {"carla": args.carla_batch, "drone": args.drone_batch, "drone-task": args.drone_batch}
+    return batches.get(case, args.additive_batch)
 
 
 def main() -> None:
@@ -328,6 +359,8 @@ def main() -> None:
     parser.add_argument("--drone-options", default="{}",
                         help="JSON options added for the drone case (after the built-in "
                              "per-method ones, see DRONE_METHOD_OPTIONS)")  # fmt: skip
+    parser.add_argument("--drone-generator", default="", help="drone-task: generator.pt")
+    parser.add_argument("--drone-controller", default="", help="drone-task: controller .pt")
     parser.add_argument("--timeout", type=float, default=1800, help="seconds per entry")
     parser.add_argument("--worker", nargs=2, metavar=("CASE", "METHOD"), help=argparse.SUPPRESS)
     parser.add_argument("--vs-auto-lirpa", action="store_true",
@@ -360,12 +393,16 @@ def main() -> None:
             if case == "drone":
                 options.update(DRONE_METHOD_OPTIONS.get(method, {}))
                 options.update(json.loads(args.drone_options))
+            elif case == "drone-task":
+                options.update(DRONE_TASK_OPTIONS.get(method, {}))
+                options.update(json.loads(args.drone_options))
             cmd = [sys.executable, __file__, "--worker", case, method,
                    "--reference-dir", args.reference_dir, "--carla-batch", str(args.carla_batch),
                    "--drone-batch", str(args.drone_batch), "--repeat", str(args.repeat),
                    "--additive-batch", str(args.additive_batch),
                    "--threads", str(args.threads), "--options", json.dumps(options),
-                   "--device", args.device]  # fmt: skip
+                   "--device", args.device, "--drone-generator", args.drone_generator,
+                   "--drone-controller", args.drone_controller]  # fmt: skip
             print(f"  running {case} / {method} (batch {batch}, options {options}) ...", flush=True)
             try:
                 done = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
@@ -381,18 +418,19 @@ def main() -> None:
     print(f"\nload average {os.getloadavg()[0]:.2f} at end\n")
     print(
         "| case | method | options | batch | ms/sample | CPU ms/sample | total s | peak MB "
-        "| mean width |"
+        "| mean width | median max width | median ms/sample |"
     )
-    print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for case, method, batch, options, res, note in rows:
         opts = json.dumps(options) if options else ""
         if res is None:
-            print(f"| {case} | {method} | {opts} | {batch} | - | - | - | - | {note} |")
+            print(f"| {case} | {method} | {opts} | {batch} | - | - | - | - | {note} | - | - |")
         else:
             print(
                 f"| {case} | {method} | {opts} | {batch} | {res['ms_per_sample']:.3f} "
                 f"| {res['cpu_ms_per_sample']:.3f} | {res['seconds']:.2f} | {res['peak_mb']:.0f} "
-                f"| {res['mean_width']:.4f} |"
+                f"| {res['mean_width']:.4f} | {res['median_max_width']:.4f} "
+                f"| {res['median_ms_per_sample']:.3f} |"
             )
 
 

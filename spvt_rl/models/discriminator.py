@@ -40,7 +40,29 @@ def _identity(module: nn.Module) -> nn.Module:
     return module
 
 
-class ConditionalDiscriminator(nn.Module):
+class _ConditionedTrunk(nn.Module):
+    """What both networks share: the image shape, the conv trunk (`self.trunk`, flattened width
+    `self.trunk_width`) and the condition's constant scale (a buffer, default 1)."""
+
+    def __init__(
+        self,
+        image_shape: Sequence[int],
+        condition_dim: int,
+        channels: int,
+        max_channels: int,
+        condition_scale: Sequence[float] | None,
+        wrap: Callable[[nn.Module], nn.Module],
+    ) -> None:
+        super().__init__()
+        self.image_shape = tuple(int(x) for x in image_shape)
+        self.trunk, self.trunk_width = _conv_trunk(self.image_shape, channels, max_channels, wrap)
+        scale = (
+            torch.ones(condition_dim) if condition_scale is None else torch.tensor(condition_scale)
+        )
+        self.register_buffer("condition_scale", scale.float())
+
+
+class ConditionalDiscriminator(_ConditionedTrunk):
     """Projection discriminator D(x, c) = w . phi(x) + <V c, phi(x)> with spectral norm on every layer.
 
     phi is the conv trunk followed by a spectrally normalised Linear + LeakyReLU; the condition
@@ -57,16 +79,13 @@ class ConditionalDiscriminator(nn.Module):
         hidden: int = 256,
         condition_scale: Sequence[float] | None = None,
     ) -> None:
-        super().__init__()
-        self.image_shape = tuple(int(x) for x in image_shape)
-        self.trunk, width = _conv_trunk(self.image_shape, channels, max_channels, spectral_norm)
+        super().__init__(
+            image_shape, condition_dim, channels, max_channels, condition_scale, spectral_norm
+        )
+        width = self.trunk_width
         self.features = nn.Sequential(spectral_norm(nn.Linear(width, hidden)), nn.LeakyReLU(0.2))
         self.head = spectral_norm(nn.Linear(hidden, 1))
         self.project = spectral_norm(nn.Linear(int(condition_dim), hidden, bias=False))
-        scale = (
-            torch.ones(condition_dim) if condition_scale is None else torch.tensor(condition_scale)
-        )
-        self.register_buffer("condition_scale", scale.float())
 
     def forward(self, image: Tensor, condition: Tensor) -> Tensor:
         h = self.features(self.trunk(image))
@@ -74,7 +93,7 @@ class ConditionalDiscriminator(nn.Module):
         return (self.head(h) + (h * c).sum(dim=1, keepdim=True)).squeeze(1)
 
 
-class LatentEncoder(nn.Module):
+class LatentEncoder(_ConditionedTrunk):
     """E(image, condition) -> z inside the latent box [-bound, bound]^latent_dim (tanh-scaled).
 
     Used by the cGAN's reconstruction term: `g(s, E(o, s))` must reproduce the real image o,
@@ -93,20 +112,16 @@ class LatentEncoder(nn.Module):
         hidden: int = 256,
         condition_scale: Sequence[float] | None = None,
     ) -> None:
-        super().__init__()
-        self.image_shape = tuple(int(x) for x in image_shape)
+        super().__init__(
+            image_shape, condition_dim, channels, max_channels, condition_scale, _identity
+        )
         self.latent_bound = float(latent_bound)
-        self.trunk, width = _conv_trunk(self.image_shape, channels, max_channels, _identity)
         self.head = nn.Sequential(
-            nn.Linear(width + int(condition_dim), hidden),
+            nn.Linear(self.trunk_width + int(condition_dim), hidden),
             nn.LeakyReLU(0.2),
             nn.Linear(hidden, int(latent_dim)),
             nn.Tanh(),
         )
-        scale = (
-            torch.ones(condition_dim) if condition_scale is None else torch.tensor(condition_scale)
-        )
-        self.register_buffer("condition_scale", scale.float())
 
     def forward(self, image: Tensor, condition: Tensor) -> Tensor:
         h = torch.cat([self.trunk(image), condition * self.condition_scale], dim=1)
