@@ -40,15 +40,16 @@ from spvt_rl.artifacts.models import (
 )
 from spvt_rl.artifacts.trainer import build_trainer
 from spvt_rl.artifacts.training import checkpoint_path, resolve_resume
-from spvt_rl.config import override_arg, to_container
+from spvt_rl.config import override_arg
 from spvt_rl.loggers import close_logger, make_logger
 from spvt_rl.reports.training import append_summary, print_results, spv_fields
-from spvt_rl.runtime import resolve_device, resolve_dtype, seed_everything
+from spvt_rl.runtime import resolve_device, seed_everything
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.checks import generator_reward, imitation_error
-from spvt_rl.verify.spv import reach_options, run_spv
+from spvt_rl.verify.spv import run_spv
 from spvt_rl.verify.states import StateSelection, split_initial_states
+from spvt_rl.workflows.verify import spv_options
 
 log = logging.getLogger(__name__)
 
@@ -156,22 +157,12 @@ def run_training(cfg: DictConfig, out_dir: Path) -> dict[str, Any]:
         results["controllers"][name] = entry
 
     if bool(cfg.train.spv):
-        bounds_cfg = to_container(cfg.bounds) or {}
-        method = bounds_cfg.pop("method", "crown")
-        bounds_cfg.pop("kind", None)
+        method, options = spv_options(cfg)
         k_max = int(cfg.verify.k_max)
         t_spv = time.perf_counter()
         spv = run_spv(
-            generator, {"anchor": anchor, trained_name(cfg): controller}, task, spv_states, k_max, method,
-            out_dir, delta=float(cfg.verify.delta), image_eps=image_eps,
-            dtype=resolve_dtype(str(cfg.verify.dtype)), device=device,
-            chunk_size=int(cfg.verify.chunk_size), bound_options=bounds_cfg,
-            falsify_options=to_container(cfg.verify.get("falsify")) or {},
-            seed=int(cfg.verify.seed), progress=bool(cfg.verify.get("progress", True)),
-            coupled=bool(cfg.verify.get("coupled_step", True)),
-            reach_options=reach_options(cfg.verify), workers=cfg.verify.get("workers", "auto"),
-            skip_decided=bool(cfg.verify.skip_decided),
-            skip_saturated=bool(cfg.verify.skip_saturated),
+            generator, {"anchor": anchor, trained_name(cfg): controller}, task, spv_states, k_max,
+            method, out_dir, image_eps=image_eps, device=device, **options,
             settings={
                 "initial states": spv_source,
                 "training": f"{cfg.trainer.kind}, {trainer.describe()}",

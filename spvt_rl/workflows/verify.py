@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import time
 from pathlib import Path
+from typing import Any
 
 import torch
 from omegaconf import DictConfig
@@ -25,6 +26,29 @@ from spvt_rl.verify.spv import reach_options, result_line, run_spv
 from spvt_rl.verify.states import StateSelection, verification_states
 
 log = logging.getLogger(__name__)
+
+
+def spv_options(cfg: DictConfig) -> tuple[str, dict[str, Any]]:
+    """The bound method and `run_spv`'s keyword options from `cfg.bounds` and `cfg.verify` (the
+    verifier's settings, shared by verify and by train's closing SPV)."""
+    vcfg = cfg.verify
+    bounds = to_container(cfg.bounds) or {}
+    method = bounds.pop("method", "crown")
+    bounds.pop("kind", None)
+    return method, {
+        "delta": float(vcfg.delta),
+        "dtype": resolve_dtype(str(vcfg.dtype)),
+        "chunk_size": int(vcfg.chunk_size),
+        "bound_options": bounds,
+        "falsify_options": to_container(vcfg.get("falsify")) or {},
+        "seed": int(vcfg.seed),
+        "progress": bool(vcfg.get("progress", True)),
+        "coupled": bool(vcfg.get("coupled_step", True)),
+        "reach_options": reach_options(vcfg),
+        "workers": vcfg.get("workers", "auto"),
+        "skip_decided": bool(vcfg.skip_decided),
+        "skip_saturated": bool(vcfg.skip_saturated),
+    }
 
 
 def run_verify(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
@@ -50,9 +74,7 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
     image_eps = resolve_image_eps(vcfg.get("image_eps", 0.0), task, generator)
     states, source = verification_states(StateSelection.from_config(cfg), task)
 
-    bounds_cfg = to_container(cfg.bounds) or {}
-    method = bounds_cfg.pop("method", "crown")
-    bounds_cfg.pop("kind", None)
+    method, options = spv_options(cfg)
     K = int(vcfg.k_max)
     results = run_spv(
         generator,
@@ -62,24 +84,13 @@ def _run(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:
         K,
         method,
         out_dir,
-        delta=float(vcfg.delta),
         image_eps=image_eps,
-        dtype=resolve_dtype(str(vcfg.dtype)),
         device=resolve_device(str(cfg.device)),
-        chunk_size=int(vcfg.chunk_size),
-        bound_options=bounds_cfg,
-        falsify_options=to_container(vcfg.get("falsify")) or {},
-        seed=int(vcfg.seed),
-        progress=bool(vcfg.get("progress", True)),
-        coupled=bool(vcfg.get("coupled_step", True)),
-        reach_options=reach_options(vcfg),
-        workers=vcfg.get("workers", "auto"),
-        skip_decided=bool(vcfg.skip_decided),
-        skip_saturated=bool(vcfg.skip_saturated),
+        **options,
         settings={
             "initial states": source,
             "controllers": ", ".join(controllers),
-            "bound options": bounds_cfg or "defaults",
+            "bound options": options["bound_options"] or "defaults",
             "torch threads": torch.get_num_threads(),
         },
     )
