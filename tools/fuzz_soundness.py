@@ -1173,6 +1173,11 @@ def draw_loop(rng: random.Random, seed: int, task: Task, dtype: torch.dtype) -> 
         opts["intersect_intermediate"] = rng.random() < 0.5
     if method == "alpha-crown":
         opts["alpha_iterations"] = 2
+    stops = random.Random(seed + 7)  # its own stream: the draws above stay as they were
+    if split is None and stops.random() < 0.3:
+        opts["stop_when_saturated"] = True  # counts from the dynamics-only reach once saturated
+    if stops.random() < 0.3:
+        opts["stop_when_decided"] = True
     return {
         "gen_spec": gen_spec, "ctrl_spec": ctrl_spec, "lo": (centre - radius).to(dtype),
         "hi": (centre + radius).to(dtype), "K": rng.randint(2, 5 if task.name == "drone" else 8),
