@@ -76,6 +76,7 @@ import random
 import re
 import sys
 import time
+import traceback
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -818,6 +819,21 @@ class Report:
         return max(self.violations, key=lambda v: v.absolute, default=None)
 
 
+def is_refusal(err: Exception) -> bool:
+    """A clear refusal: a BoundsError, or a ValueError / NotImplementedError that a `raise` of
+    the project's own checks threw. The same types thrown inside torch (an empty torch.cat,
+    a shape mismatch) are crashes: they hid a real bug once."""
+    if isinstance(err, BoundsError):
+        return True
+    if not isinstance(err, ValueError | NotImplementedError):
+        return False
+    frames = traceback.extract_tb(err.__traceback__)
+    if not frames:
+        return False
+    last = frames[-1]
+    return "spvt_rl" in Path(last.filename).parts and (last.line or "").lstrip().startswith("raise")
+
+
 def _short(err: Exception) -> str:
     text = f"{type(err).__name__}: {err}".splitlines()[0]
     return text[:160]
@@ -955,10 +971,10 @@ class NetworkCase:
         report.bound_runs += 1
         try:
             res = compute_bounds(self.net, lo, hi, run["method"], input_rows=rows, **run["options"])
-        except (BoundsError, ValueError) as err:
-            report.refused[_short(err)] += 1
-            return
         except Exception as err:  # a crash is a finding too: keep fuzzing, list it
+            if is_refusal(err):
+                report.refused[_short(err)] += 1
+                return
             path = save(out, f"net{self.index:05d}_run{report.bound_runs:06d}_crash",
                         self.payload(run, rows, 0))  # fmt: skip
             note_crash(report, f"network {self.index} {where}", err, path)
@@ -1228,10 +1244,10 @@ def fuzz_loop(
                     loop["K"], loop["method"],
                     coupled=loop["coupled"], split_widths=loop["split_widths"],
                     max_pieces=loop["max_pieces"], **loop["options"])  # fmt: skip
-    except (BoundsError, ValueError, NotImplementedError) as err:
-        report.refused[_short(err)] += 1
-        return
     except Exception as err:
+        if is_refusal(err):
+            report.refused[_short(err)] += 1
+            return
         path = save(out, f"loop{index:05d}_crash",
                     {"what": "loop", "task": task.name, "loop": loop, "gen_state": cpu_state(gen),
                      "ctrl_state": cpu_state(ctrl), "dtype": str(dtype), "crash": _short(err)})  # fmt: skip

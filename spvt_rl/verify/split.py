@@ -70,7 +70,9 @@ def split_boxes(
     lo: Tensor, hi: Tensor, widths: Tensor, max_pieces: int
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Cover each box [lo, hi] ([B, n]) by a grid of pieces: (piece_lo, piece_hi, owner), the
-    pieces [P, n] and the index [P] of the box each one belongs to."""
+    pieces [P, n] and the index [P] of the box each one belongs to (none for no boxes)."""
+    if lo.shape[0] == 0:
+        return lo, hi, torch.zeros(0, dtype=torch.long, device=lo.device)
     counts = piece_counts(lo, hi, widths, max_pieces)
     parts_lo, parts_hi, owners = [], [], []
     for combo in torch.unique(counts, dim=0):

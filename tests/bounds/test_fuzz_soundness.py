@@ -68,6 +68,8 @@ def test_reach_boxes_a_little_too_tight_are_caught(tmp_path, monkeypatch):
     real = reach_module.reach
 
     def too_tight(*args, **kwargs):
+        for stop in ("stop_when_decided", "stop_when_saturated"):  # keep every step's pieces
+            kwargs.pop(stop, None)
         res = real(*args, **kwargs)
         shrink = 1e-9 * (res.upper - res.lower) + 1e-12 * res.upper.abs()
         lo = torch.cat([res.lower[:1], res.lower[1:] + shrink[1:]])
@@ -86,6 +88,8 @@ def test_split_pieces_a_little_too_tight_are_caught(tmp_path, monkeypatch):
     split_loops = []
 
     def too_tight(*args, **kwargs):
+        for stop in ("stop_when_decided", "stop_when_saturated"):  # keep every step's pieces
+            kwargs.pop(stop, None)
         res = real(*args, **kwargs)
         if res.pieces is None:
             return res

@@ -222,3 +222,17 @@ def test_authors_models_split_boxes_contain_sampled_closed_loops(carla_reference
     _assert_inside(res, states, outputs)
     width = (res.upper[K] - res.lower[K])[:, 1].sum()
     assert width < (whole.upper[K] - whole.lower[K])[:, 1].sum()
+
+
+def test_split_reach_when_the_dynamics_decide_every_state_first(toy_task, toy_models):
+    """With the early stop and splitting, a batch whose every state the dynamics decide before
+    any bound pass has no pieces to cut: each state counts K (found by the fuzzer: the empty
+    piece list used to fail in split_boxes)."""
+    gen, ctrl = toy_models
+    s = torch.tensor([[0.0, 0.0], [0.05, -0.01]], dtype=F64)  # near the centre, K = 2
+    res = reach(gen, ctrl, toy_task, s, s, 2, "crown", split_widths=[0.05, 0.004],
+                max_pieces=8, stop_when_decided=True)  # fmt: skip
+    assert res.verified_steps.tolist() == [2, 2]
+    assert not bool(res.propagated[1:].any())
+    lo, hi, owner = split_boxes(s[:0], s[:0], torch.tensor([0.05, 0.004], dtype=F64), 8)
+    assert lo.shape == hi.shape == (0, 2) and owner.numel() == 0
