@@ -36,6 +36,11 @@ from spvt_rl.bounds.rounding import gamma, magnitude, round_down, round_up, unit
 
 #: Fewest rows (per sample) for which the dense-chain pass is used instead of the generic one.
 CHAIN_MIN_ROWS = 4
+#: on the CPU, a generic backward pass takes at most this many bytes of coefficients of its
+#: widest node (all samples, lower and upper rows), so that a pass's tensors stay near the
+#: last-level cache; more rows are more passes. The drone's CNN generator + controller at
+#: batch 32 (float32): 1 or 2 rows per pass took 15% less time than 8 (the same bounds)
+CPU_PASS_BYTES = 16 * 2**20
 
 
 @dataclass
@@ -289,7 +294,10 @@ class Propagator:
         width = max(_numel(self.ops[j].shape) for j in self.ancestors(start))
         item = self.boxes[0][0].element_size()
         per_row = 2 * width * item * self.batch  # two rows (lower, upper) per neuron
-        return max(1, s.memory_budget // per_row)
+        chunk = max(1, s.memory_budget // per_row)
+        if self.boxes[0][0].device.type == "cpu":
+            chunk = min(chunk, max(1, CPU_PASS_BYTES // per_row))
+        return chunk
 
     def rows_bounds(
         self, start: int, idx: Tensor, alphas=None, valid=None, sides: str = "both"
@@ -605,16 +613,36 @@ def _relaxation_budget(rel: Relaxation, m: Tensor) -> Tensor:
 
 
 def _apply_relaxation(A: Tensor, rel: Relaxation) -> tuple[Tensor, Tensor]:
-    """Positive coefficients take the lower line, negative ones the upper line."""
-    pos = A.clamp(min=0)
-    neg = A - pos
-    A_new = pos * rel.lw + neg * rel.uw
-    bias = 0
-    if rel.lb is not None:
-        bias = bias + flat_sum(pos * rel.lb)
-    if rel.ub is not None:
-        bias = bias + flat_sum(neg * rel.ub)
-    return A_new, bias
+    """Positive coefficients take the lower line, negative ones the upper line.
+
+    A * where(A >= 0, lw, uw) is exactly pos * lw + neg * uw (one of the two terms is 0) in
+    fewer passes over A, which on the drone's image layers is the cost; the intercepts are
+    the same length-n sums (any order is within the pass's gamma_n budget)."""
+    nonneg = A >= 0
+    A_new = A * torch.where(nonneg, rel.lw, rel.uw)
+    if rel.lb is None and rel.ub is None:
+        return A_new, 0
+    if rel.lb is None:
+        return A_new, _row_dot(A.clamp(max=0), rel.ub)
+    if rel.ub is None:
+        return A_new, _row_dot(A.clamp(min=0), rel.lb)
+    return A_new, flat_sum(A * torch.where(nonneg, rel.lb, rel.ub))
+
+
+def _row_dot(T: Tensor, v: Tensor) -> Tensor:
+    """sum over the neuron dims of T [B, R, *shape] * v, as one product where v is one vector
+    per sample ([Bv, 1, *shape] or [Bv, *shape]; Bv 1 or B), else elementwise."""
+    n = _numel(tuple(T.shape[2:]))
+    if v.dim() == T.dim() - 1:
+        v = v.unsqueeze(1)
+    if v.dim() != T.dim() or v.shape[1] != 1 or v.shape[2:] != T.shape[2:]:
+        return flat_sum(T * v)
+    T2, v2 = T.reshape(T.shape[0], T.shape[1], n), v.reshape(v.shape[0], n)
+    if v2.shape[0] == 1:
+        return T2 @ v2[0]
+    if v2.shape[0] != T2.shape[0]:
+        return flat_sum(T * v)
+    return torch.bmm(T2, v2.unsqueeze(-1)).squeeze(-1)
 
 
 def _numel(shape: tuple[int, ...]) -> int:
