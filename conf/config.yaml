@@ -115,10 +115,10 @@ verify:
   max_pieces: 32           # at most this many pieces per box and step
   skip_decided: true       # a state the dynamics-only reach verifies for all K steps (safe under
                            # any action) counts K without a controller reach (sound, faster)
-  skip_saturated: false    # a state whose action box is the whole range [-1, 1] counts its
-                           # remaining steps from the dynamics-only reach (sound, never more
-                           # steps; far faster where bounds saturate, e.g. generator=diffusion);
-                           # not with split_widths
+  skip_saturated: null     # a state whose action box is the whole range [-1, 1] counts its
+                           # remaining steps from the dynamics-only reach (sound; far faster
+                           # where bounds saturate: carla_ref, generator=diffusion); null: on
+                           # unless split_widths is set (true with split_widths is an error)
   dtype: float64           # verification arithmetic
   chunk_size: 250          # initial states per reach/falsify batch (caps memory)
   seed: ${seed}

@@ -119,7 +119,7 @@ class VerifySchema:
     split_widths: Any = MISSING  # null or [width | null per state variable]
     max_pieces: int = MISSING
     skip_decided: bool = MISSING
-    skip_saturated: bool = MISSING
+    skip_saturated: Optional[bool] = MISSING  # null: on unless split_widths is set
     dtype: str = MISSING
     chunk_size: int = MISSING
     seed: int = MISSING

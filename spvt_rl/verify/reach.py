@@ -401,9 +401,11 @@ def reach(
     False there). `stop_when_saturated`: once a state's action box is the whole output range
     in every dimension, the controller constrains nothing at that step; its remaining steps
     are counted by the dynamics-only reach from its next box, and it is bounded no further.
-    Sound, and never more steps than the full reach (whose later action boxes lie inside the
-    range and whose steps are at least as tight as the interval step), at the cost of the
-    rare state whose later bound passes would narrow again; not with `split_widths`."""
+    Sound, and in exact arithmetic never more steps than the full reach (whose later action
+    boxes lie inside the range and whose steps are at least as tight as the interval step), at
+    the cost of the rare state whose later bound passes would narrow again; in floating point
+    a state on the margin can count a step more or less, as the rounding of its bounds depends
+    on the batch it is bounded with; not with `split_widths`."""
     _check_inputs(task, s0_lo, s0_hi, K)
     _check_eval_mode(generator, controller)
     check_controller_output(controller, task)

@@ -252,8 +252,8 @@ def run_spv(
     no further. Sound; the same certificate or a
     better one, at a fraction of the cost where the dynamics decide many states.
     `skip_saturated` (`reach(stop_when_saturated=True)`): a state whose action box is the
-    whole output range counts its remaining steps by the dynamics-only reach (sound, never
-    more steps than the full reach; for generators whose bounds saturate, such as diffusion).
+    whole output range counts its remaining steps by the dynamics-only reach (sound; see
+    `reach`; for controllers whose bounds saturate: carla_ref's, diffusion generators).
     `falsify_options=None` uses the defaults; `{"enabled": False}` skips falsification. Raises
     `SoundnessError` (after writing the files) if a verified state is falsified.
     """

@@ -47,8 +47,17 @@ def spv_options(cfg: DictConfig) -> tuple[str, dict[str, Any]]:
         "reach_options": reach_options(vcfg),
         "workers": vcfg.get("workers", "auto"),
         "skip_decided": bool(vcfg.skip_decided),
-        "skip_saturated": bool(vcfg.skip_saturated),
+        "skip_saturated": skip_saturated(vcfg),
     }
+
+
+def skip_saturated(vcfg: DictConfig) -> bool:
+    """`verify.skip_saturated`, null resolved: on for box reach, off with `split_widths` (a
+    saturated state's remaining steps come from its box, not its pieces)."""
+    value = vcfg.skip_saturated
+    if value is None:
+        return vcfg.split_widths is None
+    return bool(value)
 
 
 def run_verify(cfg: DictConfig, out_dir: Path) -> dict[str, ControllerSPV]:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from spvt_rl.config import compose
 from spvt_rl.models.controller import MLPController
 from spvt_rl.verify.dynamics_only import dynamics_only_reach
 from spvt_rl.verify.reach import reach
@@ -20,6 +21,7 @@ from spvt_rl.verify.vacuity import (
     latent_samples,
     vacuity,
 )
+from spvt_rl.workflows.verify import spv_options
 
 F64 = torch.float64
 SPLIT = [0.05, 0.004]  # (d, psi) pieces for the toy lane task
@@ -314,3 +316,17 @@ def test_run_spv_skip_saturated_reports_it(toy_task, steered_models, tmp_path):
     assert np.array_equal(r.verified_steps, r.dynamics_only_steps)
     summary = (tmp_path / "summary.md").read_text()
     assert "saturated action boxes: the whole output range" in summary
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        ([], True),  # null: on for box reach
+        (["verify.split_widths=[null,0.003]"], False),  # null: off with splitting
+        (["verify.skip_saturated=false"], False),
+        (["verify.skip_saturated=true"], True),
+    ],
+)
+def test_verify_skip_saturated_null_means_on_without_splitting(overrides, expected):
+    cfg = compose(["task=carla_ref", *overrides])
+    assert spv_options(cfg)[1]["skip_saturated"] is expected
