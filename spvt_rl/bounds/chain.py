@@ -40,7 +40,7 @@ from torch import Tensor
 
 from spvt_rl.bounds.graph import BoundGraph
 from spvt_rl.bounds.ops.activation import ActivationOp, ReLUOp
-from spvt_rl.bounds.ops.base import AffineOp, ConstantOp, InputOp, Op, flat_sum
+from spvt_rl.bounds.ops.base import AffineOp, ConstantOp, InputOp, Op, abs_dot, flat_sum
 from spvt_rl.bounds.ops.linear import DenseOp, ScaleOp
 from spvt_rl.bounds.ops.structure import ConcatOp, ReshapeOp
 from spvt_rl.bounds.rounding import gamma, magnitude, round_down, unit
@@ -165,12 +165,12 @@ def affine_coefficients(
                 with torch.no_grad():
                     bud = prop.budget(node)
                     if bud is not None:
-                        delta = delta + _abs_rows(A, bud)
+                        delta = delta + abs_dot(A, bud)
             for j, A_j in zip(cur.inputs, A_ins):
                 if j in acc and prop is not None:
                     with torch.no_grad():
                         m = prop.magnitude(j)
-                        e = _abs_rows(acc[j], m) + _abs_rows(A_j, m)
+                        e = abs_dot(acc[j], m) + abs_dot(A_j, m)
                         delta = delta + 1.01 * unit(A.dtype) * e
                 acc[j] = A_j if j not in acc else acc[j] + A_j
             if b is not None:
@@ -197,15 +197,6 @@ def _dense_error(op: DenseOp, prop) -> Tensor | float:
     if op.bias_err is not None:
         e = e + op.bias_err
     return e
-
-
-def _abs_rows(A: Tensor, M: Tensor) -> Tensor:
-    """|A| . M for shared or per-sample rows A [Bx, R, *shape], M [B, *shape] -> [B, R]."""
-    A2 = A.flatten(2).abs()
-    M2 = M.flatten(1)
-    if A2.shape[0] == 1:
-        return M2 @ A2[0].T
-    return torch.bmm(A2, M2.unsqueeze(-1)).squeeze(-1)
 
 
 @dataclass

@@ -30,7 +30,15 @@ from torch import Tensor
 from spvt_rl.bounds.chain import ChainPath, box_exact, find_chain
 from spvt_rl.bounds.graph import BoundGraph
 from spvt_rl.bounds.ops.activation import ActivationOp, Relaxation, ReLUOp
-from spvt_rl.bounds.ops.base import AffineOp, ConstantOp, InputOp, Interval, concretize, flat_sum
+from spvt_rl.bounds.ops.base import (
+    AffineOp,
+    ConstantOp,
+    InputOp,
+    Interval,
+    abs_dot,
+    concretize,
+    flat_sum,
+)
 from spvt_rl.bounds.ops.linear import DenseOp
 from spvt_rl.bounds.rounding import gamma, magnitude, round_down, round_up, unit, widen
 
@@ -436,7 +444,7 @@ class Propagator:
                 else:
                     rel = self.relaxation(node)
                     with torch.no_grad():
-                        err = err + _abs_dot(A, self.relaxation_budget(node))
+                        err = err + abs_dot(A, self.relaxation_budget(node))
                 A_new, term = _apply_relaxation(A, rel)
                 err = err + self._accumulate(acc, op.inputs[0], A_new)
             else:
@@ -445,7 +453,7 @@ class Propagator:
                 bud = self.budget(node)
                 if bud is not None:
                     with torch.no_grad():
-                        err = err + _abs_dot(A, bud)
+                        err = err + abs_dot(A, bud)
                 for j, A_j in zip(op.inputs, A_ins):
                     if A_j is not None:
                         err = err + self._accumulate(acc, j, A_j)
@@ -463,7 +471,7 @@ class Propagator:
         """Rounding of A . c - |A| . r (centre and radius rounded too): gamma |A| . m."""
         with torch.no_grad():
             m = self.magnitude(node)
-            return gamma(2 * _numel(self.ops[node].shape), m.dtype) * _abs_dot(A, m)
+            return gamma(2 * _numel(self.ops[node].shape), m.dtype) * abs_dot(A, m)
 
     def _accumulate(self, acc: dict[int, Tensor], j: int, A: Tensor) -> Tensor | int:
         """Add A to the coefficients on node j; returns the budget of that addition."""
@@ -472,7 +480,7 @@ class Propagator:
             return 0
         with torch.no_grad():
             m = self.magnitude(j)
-            e = 1.01 * unit(A.dtype) * (_abs_dot(acc[j], m) + _abs_dot(A, m))
+            e = 1.01 * unit(A.dtype) * (abs_dot(acc[j], m) + abs_dot(A, m))
         acc[j] = acc[j] + A
         return e
 
@@ -585,15 +593,6 @@ def _select_rows(improved: Tensor, new: Tensor, old: Tensor, batch_dim: int) -> 
 
 def _widen(bounds: Interval, budget: Tensor | None) -> Interval:
     return bounds if budget is None else widen(bounds[0], bounds[1], budget)
-
-
-def _abs_dot(A: Tensor, M: Tensor) -> Tensor:
-    """|A| . M per sample and row: A [Bx, R, *shape], M [B, *shape] -> [B, R]."""
-    A2 = A.flatten(2).abs()
-    M2 = M.flatten(1)
-    if A2.shape[0] == 1:
-        return M2 @ A2[0].T
-    return torch.bmm(A2, M2.unsqueeze(-1)).squeeze(-1)
 
 
 def _relaxation_budget(rel: Relaxation, m: Tensor) -> Tensor:

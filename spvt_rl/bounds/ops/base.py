@@ -69,6 +69,16 @@ def flat_sum(x: Tensor, start: int = 2) -> Tensor:
     return x.flatten(start).sum(-1) if x.dim() > start else x
 
 
+def abs_dot(A: Tensor, M: Tensor) -> Tensor:
+    """|A| . M per sample and row, for shared or per-sample rows A [Bx, R, *shape] and
+    M [B, *shape] -> [B, R] (the rounding budgets' products)."""
+    A2 = A.flatten(2).abs()
+    M2 = M.flatten(1)
+    if A2.shape[0] == 1:
+        return M2 @ A2[0].T
+    return torch.bmm(A2, M2.unsqueeze(-1)).squeeze(-1)
+
+
 def concretize(A: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
     """min over the box [lo, hi] of the rows A . x, per sample: A . c - |A| . r -> [B, R].
 
