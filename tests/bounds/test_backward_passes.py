@@ -58,16 +58,17 @@ def test_relaxation_step_matches_the_written_out_formula(intercepts, rel_batch):
 def test_one_row_per_pass_gives_the_same_bounds_and_contains(family, monkeypatch):
     gen = torch.Generator().manual_seed(11)
     net, shapes = build(family, gen)
-    lows, highs = random_boxes(shapes, 6, gen, max_radius=0.8)
+    boxes = random_boxes(shapes, 6, gen, max_radius=0.8)
+    box = tuple(tuple(b) for b in boxes)
     with torch.no_grad():
-        wide = compute_bounds(net, tuple(lows), tuple(highs), "crown")
+        wide = compute_bounds(net, *box, "crown")
         with monkeypatch.context() as m:
             m.setattr(crown_module, "CPU_PASS_BYTES", 1)  # every pass takes a single neuron
-            narrow = compute_bounds(net, tuple(lows), tuple(highs), "crown")
+            narrow = compute_bounds(net, *box, "crown")
     scale = 1e-9 * (1 + wide[1].abs().max())
     assert torch.allclose(narrow[0], wide[0], atol=float(scale), rtol=0)
     assert torch.allclose(narrow[1], wide[1], atol=float(scale), rtol=0)
-    assert_contains(net, lows, highs, *narrow, 200, gen)
+    assert_contains(net, *boxes, *narrow, 200, gen)
 
 
 def test_cpu_pass_chunks_follow_the_byte_cap(monkeypatch):
