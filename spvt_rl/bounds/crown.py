@@ -38,6 +38,7 @@ from spvt_rl.bounds.ops.base import (
     abs_dot,
     concretize,
     flat_sum,
+    row_dot,
 )
 from spvt_rl.bounds.ops.linear import DenseOp
 from spvt_rl.bounds.rounding import gamma, magnitude, round_down, round_up, unit, widen
@@ -622,26 +623,16 @@ def _apply_relaxation(A: Tensor, rel: Relaxation) -> tuple[Tensor, Tensor]:
     if rel.lb is None and rel.ub is None:
         return A_new, 0
     if rel.lb is None:
-        return A_new, _row_dot(A.clamp(max=0), rel.ub)
+        return A_new, _intercepts(A.clamp(max=0), rel.ub)
     if rel.ub is None:
-        return A_new, _row_dot(A.clamp(min=0), rel.lb)
+        return A_new, _intercepts(A.clamp(min=0), rel.lb)
     return A_new, flat_sum(A * torch.where(nonneg, rel.lb, rel.ub))
 
 
-def _row_dot(T: Tensor, v: Tensor) -> Tensor:
-    """sum over the neuron dims of T [B, R, *shape] * v, as one product where v is one vector
-    per sample ([Bv, 1, *shape] or [Bv, *shape]; Bv 1 or B), else elementwise."""
-    n = _numel(tuple(T.shape[2:]))
-    if v.dim() == T.dim() - 1:
-        v = v.unsqueeze(1)
-    if v.dim() != T.dim() or v.shape[1] != 1 or v.shape[2:] != T.shape[2:]:
-        return flat_sum(T * v)
-    T2, v2 = T.reshape(T.shape[0], T.shape[1], n), v.reshape(v.shape[0], n)
-    if v2.shape[0] == 1:
-        return T2 @ v2[0]
-    if v2.shape[0] != T2.shape[0]:
-        return flat_sum(T * v)
-    return torch.bmm(T2, v2.unsqueeze(-1)).squeeze(-1)
+def _intercepts(T: Tensor, b: Tensor) -> Tensor:
+    """sum over the neurons of T [Bx, R, *shape] * b: one product for a relaxation shared by
+    the rows (b [Bb, 1, *shape]), elementwise for per-row ones (alpha-CROWN's [B, R, *shape])."""
+    return row_dot(T, b[:, 0]) if b.shape[1] == 1 else flat_sum(T * b)
 
 
 def _numel(shape: tuple[int, ...]) -> int:

@@ -69,14 +69,21 @@ def flat_sum(x: Tensor, start: int = 2) -> Tensor:
     return x.flatten(start).sum(-1) if x.dim() > start else x
 
 
-def abs_dot(A: Tensor, M: Tensor) -> Tensor:
-    """|A| . M per sample and row, for shared or per-sample rows A [Bx, R, *shape] and
-    M [B, *shape] -> [B, R] (the rounding budgets' products)."""
-    A2 = A.flatten(2).abs()
+def row_dot(A: Tensor, M: Tensor) -> Tensor:
+    """A . M per sample and row, as one product: rows A [Bx, R, *shape] and one vector per
+    sample M [Bm, *shape] (Bx and Bm each 1 or B) -> [max(Bx, Bm), R]."""
+    A2 = A.flatten(2)
     M2 = M.flatten(1)
     if A2.shape[0] == 1:
         return M2 @ A2[0].T
+    if M2.shape[0] == 1:
+        return A2 @ M2[0]
     return torch.bmm(A2, M2.unsqueeze(-1)).squeeze(-1)
+
+
+def abs_dot(A: Tensor, M: Tensor) -> Tensor:
+    """|A| . M per sample and row (the rounding budgets' products); see `row_dot`."""
+    return row_dot(A.abs(), M)
 
 
 def concretize(A: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
