@@ -1358,12 +1358,14 @@ def falsified(
 ) -> list:
     """The project's falsifier (PGD on latent sequences) from each box centre; each witness
     is replayed in extended precision before it counts against a verified box."""
-    from spvt_rl.verify.falsify import falsify
+    from spvt_rl.verify.falsify import FalsifySettings, falsify
 
     centre = ((loop["lo"].double() + loop["hi"].double()) / 2).clamp(
         loop["lo"].double(), loop["hi"].double()
     )
-    fal = falsify(gen64, ctrl64, task, centre, loop["K"], samples=4, pgd_steps=4, seed=seed)
+    fal = falsify(
+        gen64, ctrl64, task, centre, loop["K"], FalsifySettings(samples=4, pgd_steps=4), seed=seed
+    )
     clash = (fal.first_unsafe >= 0) & (fal.first_unsafe <= res.verified_steps)
     found = []
     for b in clash.nonzero(as_tuple=True)[0].tolist():

@@ -33,6 +33,24 @@ class SoundnessError(RuntimeError):
     """A state was both verified safe and shown unsafe by a concrete trajectory."""
 
 
+@dataclass(frozen=True)
+class FalsifySettings:
+    """How hard `falsify` searches (`conf/config.yaml: verify.falsify` sets the CLI's budget).
+
+    `samples` random latent sequences per state, then `pgd_steps` signed-gradient steps of
+    `step_size` (a fraction of the latent bound) on the `pgd_fraction` of states whose sampled
+    margins are smallest. `search_dtype` None: the states' dtype. `chunk_size`: states per
+    search batch where a caller chunks them (None: the caller's own chunk size).
+    """
+
+    samples: int = 16
+    pgd_steps: int = 10
+    step_size: float = 0.25
+    pgd_fraction: float = 1.0
+    search_dtype: torch.dtype | None = None
+    chunk_size: int | None = None
+
+
 @dataclass
 class FalsifyResult:
     """first_unsafe[i]: the earliest step t (0..K) at which a witness trajectory of state i is
@@ -106,25 +124,19 @@ def falsify(
     task: Task,
     s0: Tensor,
     K: int,
+    settings: FalsifySettings | None = None,
     *,
-    samples: int = 16,
-    pgd_steps: int = 10,
-    step_size: float = 0.25,
-    pgd_fraction: float = 1.0,
     seed: int = 0,
-    search_dtype: torch.dtype | None = None,
 ) -> FalsifyResult:
-    """Search for unsafe trajectories from each state of s0 [B, n] within K steps.
-
-    `step_size` is a fraction of the latent bound per signed-gradient step; the refinement runs on
-    the `pgd_fraction` of states whose sampled margins are smallest. The search runs in
-    `search_dtype` (default: s0's); witnesses are replayed in s0's dtype with the models as given.
-    """
+    """Search for unsafe trajectories from each state of s0 [B, n] within K steps, with the
+    budget of `settings` (None: `FalsifySettings()`). The search runs in its `search_dtype`;
+    witnesses are replayed in s0's dtype with the models as given."""
     if s0.ndim != 2 or s0.shape[1] != task.state_dim:
         raise ValueError(f"falsify needs states [B, {task.state_dim}], got {tuple(s0.shape)}")
     K, batch, device = int(K), s0.shape[0], s0.device
+    opts = settings or FalsifySettings()
     check_dtype = s0.dtype
-    search_dtype = search_dtype or check_dtype
+    search_dtype = opts.search_dtype or check_dtype
     g_search = _as_dtype(generator, search_dtype)
     c_search = _as_dtype(controller, search_dtype)
     s_search = s0.to(search_dtype)
@@ -135,7 +147,7 @@ def falsify(
     best_margin = torch.full((batch,), float("inf"), dtype=search_dtype, device=device)
     hits: list[tuple[Tensor, Tensor]] = []  # (state rows, their latents): unsafe in the search
     every = torch.arange(batch, device=device)
-    n_samples = max(int(samples), 1)
+    n_samples = max(int(opts.samples), 1)
     candidates = _candidate_latents(task, K, batch, n_samples, gen, search_dtype, device)
     with torch.no_grad():
         # all sampled sequences in one batched rollout (sample-major: row j * batch + i)
@@ -152,12 +164,12 @@ def falsify(
             best_z[:, better] = z[:, better]
 
     # Gradient refinement of the worst sequences: the `pgd_fraction` of states closest to failing.
-    n_pgd = min(batch, math.ceil(float(pgd_fraction) * batch)) if pgd_steps > 0 else 0
+    n_pgd = min(batch, math.ceil(float(opts.pgd_fraction) * batch)) if opts.pgd_steps > 0 else 0
     rows = torch.argsort(best_margin)[:n_pgd]
     if n_pgd:
         z, s_rows = best_z[:, rows], s_search[rows]
-        alpha = float(step_size) * bound
-        for _ in range(int(pgd_steps)):
+        alpha = float(opts.step_size) * bound
+        for _ in range(int(opts.pgd_steps)):
             z = z.detach().requires_grad_(True)
             with torch.enable_grad():
                 first, margins = rollout(g_search, c_search, task, s_rows, z)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import ctypes
+import dataclasses
 import multiprocessing
 import os
 import signal
@@ -25,15 +26,15 @@ import torch
 from torch import Tensor, nn
 from tqdm.auto import tqdm
 
-from spvt_rl.runtime import resolve_dtype
 from spvt_rl.tasks.base import Task
-from spvt_rl.verify.falsify import SoundnessError, check_disjoint, falsify
+from spvt_rl.verify.falsify import FalsifySettings, SoundnessError, check_disjoint, falsify
 from spvt_rl.verify.reach import normalise_method, reach
 from spvt_rl.verify.report import ControllerSPV, write_spv_report
 from spvt_rl.verify.split import DEFAULT_MAX_PIECES
 from spvt_rl.verify.vacuity import action_widths, dynamics_only_steps
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
+DEFAULT_FALSIFICATION = FalsifySettings()  # run_spv's search unless told otherwise
 
 
 def _prepare(module: nn.Module, dtype: torch.dtype, device: torch.device) -> nn.Module:
@@ -186,18 +187,19 @@ def falsify_controller(
     task: Task,
     states: Tensor,
     K: int,
+    settings: FalsifySettings | None = None,
     *,
-    chunk_size: int = 500,
     seed: int = 0,
     progress: bool = True,
     desc: str = "falsify",
     pool: ProcessPoolExecutor | None = None,
-    **options: Any,
 ) -> np.ndarray:
-    """First unsafe step per state [N] (-1: no unsafe trajectory found). Chunk i searches
-    with seed `seed + i`, so the witnesses are the same with or without a `pool`."""
-    chunks = _chunks(states.shape[0], chunk_size)
-    job = (generator, controller, task, K, seed, options)
+    """First unsafe step per state [N] (-1: no unsafe trajectory found), searched in chunks of
+    `settings.chunk_size` states (None: 500). Chunk i searches with seed `seed + i`, so the
+    witnesses are the same with or without a `pool`."""
+    settings = settings or FalsifySettings()
+    chunks = _chunks(states.shape[0], settings.chunk_size or 500)
+    job = (generator, controller, task, K, seed, settings)
     parts = [(i, states[sl]) for i, sl in enumerate(chunks)]
     if pool is not None and len(chunks) > 1 and states.device.type == "cpu":
         out = _in_pool(pool, _falsify_chunk, job, parts, progress, desc, per_part=1, unit="chunk")
@@ -208,9 +210,9 @@ def falsify_controller(
 
 def _falsify_chunk(job: tuple, part: tuple[int, Tensor]) -> np.ndarray:
     """One chunk's first unsafe steps (here or in a pool process)."""
-    generator, controller, task, K, seed, options = job
+    generator, controller, task, K, seed, settings = job
     index, s = part
-    res = falsify(generator, controller, task, s, K, seed=seed + index, **options)
+    res = falsify(generator, controller, task, s, K, settings, seed=seed + index)
     return res.first_unsafe.cpu().numpy()
 
 
@@ -229,7 +231,7 @@ def run_spv(
     device: str | torch.device = "cpu",
     chunk_size: int = 500,
     bound_options: Mapping[str, Any] | None = None,
-    falsify_options: Mapping[str, Any] | None = None,
+    falsification: FalsifySettings | None = DEFAULT_FALSIFICATION,
     seed: int = 0,
     progress: bool = True,
     settings: Mapping[str, Any] | None = None,
@@ -254,7 +256,8 @@ def run_spv(
     `skip_saturated` (`reach(stop_when_saturated=True)`): a state whose action box is the
     whole output range counts its remaining steps by the dynamics-only reach (sound; see
     `reach`; for controllers whose bounds saturate: carla_ref's, diffusion generators).
-    `falsify_options=None` uses the defaults; `{"enabled": False}` skips falsification. Raises
+    `falsification`: the search's budget (None skips falsification; a `chunk_size` of None
+    searches in the reach's chunks). Raises
     `SoundnessError` (after writing the files) if a verified state is falsified.
     """
     if not controllers:
@@ -264,12 +267,8 @@ def run_spv(
     method = normalise_method(method)
     device = torch.device(device)
     states = states.to(device=device, dtype=dtype)
-    fopts = dict(falsify_options or {})
-    do_falsify = bool(fopts.pop("enabled", True))
-    search_dtype = fopts.pop("search_dtype", "float32")
-    falsify_chunk = int(fopts.pop("chunk_size", None) or chunk_size)
-    if isinstance(search_dtype, str):
-        search_dtype = resolve_dtype(search_dtype)
+    if falsification is not None and falsification.chunk_size is None:
+        falsification = dataclasses.replace(falsification, chunk_size=chunk_size)
     gen = _prepare(generator, dtype, device)
     n_workers = resolve_workers(workers, len(_chunks(states.shape[0], chunk_size)), device)
     t_dyn = time.perf_counter()
@@ -299,11 +298,11 @@ def run_spv(
             )  # fmt: skip
             seconds["action widths"] = time.perf_counter() - t0
             first_unsafe = None
-            if do_falsify:
+            if falsification is not None:
                 t1, c1 = time.perf_counter(), time.process_time()
                 first_unsafe = falsify_controller(
-                    gen, ctrl, task, states, K, chunk_size=falsify_chunk, seed=seed, progress=progress,
-                    desc=f"falsify {name}", search_dtype=search_dtype, pool=pool, **fopts,
+                    gen, ctrl, task, states, K, falsification, seed=seed, progress=progress,
+                    desc=f"falsify {name}", pool=pool,
                 )  # fmt: skip
                 seconds["falsify"] = time.perf_counter() - t1
                 if pool is None:

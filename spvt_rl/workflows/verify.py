@@ -21,6 +21,7 @@ from spvt_rl.artifacts.models import ANCHOR, load_controllers, load_models, reso
 from spvt_rl.config import to_container
 from spvt_rl.runtime import resolve_device, resolve_dtype
 from spvt_rl.tasks import make_task
+from spvt_rl.verify.falsify import FalsifySettings
 from spvt_rl.verify.report import ControllerSPV
 from spvt_rl.verify.spv import reach_options, result_line, run_spv
 from spvt_rl.verify.states import StateSelection, verification_states
@@ -40,7 +41,7 @@ def spv_options(cfg: DictConfig) -> tuple[str, dict[str, Any]]:
         "dtype": resolve_dtype(str(vcfg.dtype)),
         "chunk_size": int(vcfg.chunk_size),
         "bound_options": bounds,
-        "falsify_options": to_container(vcfg.get("falsify")) or {},
+        "falsification": falsify_settings(vcfg.falsify),
         "seed": int(vcfg.seed),
         "progress": bool(vcfg.get("progress", True)),
         "coupled": bool(vcfg.get("coupled_step", True)),
@@ -49,6 +50,16 @@ def spv_options(cfg: DictConfig) -> tuple[str, dict[str, Any]]:
         "skip_decided": bool(vcfg.skip_decided),
         "skip_saturated": skip_saturated(vcfg),
     }
+
+
+def falsify_settings(fcfg: DictConfig) -> FalsifySettings | None:
+    """`verify.falsify` as the search's settings (None where `enabled` is false)."""
+    if not fcfg.enabled:
+        return None
+    values = to_container(fcfg)
+    values.pop("enabled")
+    values["search_dtype"] = resolve_dtype(str(values["search_dtype"]))
+    return FalsifySettings(**values)
 
 
 def skip_saturated(vcfg: DictConfig) -> bool:

@@ -15,7 +15,7 @@ from spvt_rl.config import compose
 from spvt_rl.models.checkpoint import load_module
 from spvt_rl.tasks import make_task
 from spvt_rl.trainers.checks import TrainingInfeasible
-from spvt_rl.verify.falsify import check_disjoint, falsify
+from spvt_rl.verify.falsify import FalsifySettings, check_disjoint, falsify
 from spvt_rl.verify.reach import reach
 from spvt_rl.workflows.train import CONTROLLER_FILE, run_training
 
@@ -66,7 +66,7 @@ def test_baseline_trains_and_verifies_through_the_spv_path(kind, home, tmp_path)
     s0[:8, 0] = s0[:8, 0].sign() * 0.75
     K = 6
     res = reach(gen, ctrl, task, s0, s0, K, "crown")
-    fal = falsify(gen, ctrl, task, s0, K, samples=8, pgd_steps=6, seed=2)
+    fal = falsify(gen, ctrl, task, s0, K, FalsifySettings(samples=8, pgd_steps=6), seed=2)
     check_disjoint(res.verified_steps, fal.first_unsafe, kind)
     # containment: closed loops under random latents stay inside the step boxes
     assert res.propagated[K].any()

@@ -9,7 +9,7 @@ import torch
 from spvt_rl.models.controller import MLPController
 from spvt_rl.models.generator import MLPGenerator
 from spvt_rl.tasks.coupling import HeadingCoupledStep
-from spvt_rl.verify.falsify import check_disjoint, falsify
+from spvt_rl.verify.falsify import FalsifySettings, check_disjoint, falsify
 from spvt_rl.verify.reach import reach
 from tests.verify.conftest import ToyLaneTask, make_toy_models
 from tests.verify.test_reach import _initial_boxes, _sample_trajectories
@@ -95,7 +95,7 @@ def test_no_coupled_verified_state_is_falsified(task):
     s0[:16, 0] = s0[:16, 0].sign() * 0.75  # near the lane edge
     K = 20
     res = reach(gen, ctrl, task, s0, s0, K, "crown")
-    fal = falsify(gen, ctrl, task, s0, K, samples=8, pgd_steps=8, seed=3)
+    fal = falsify(gen, ctrl, task, s0, K, FalsifySettings(samples=8, pgd_steps=8), seed=3)
     check_disjoint(res.verified_steps, fal.first_unsafe)
     assert (res.verified_steps == K).any()
 

@@ -9,7 +9,13 @@ import pytest
 import torch
 
 from spvt_rl.verify import spv
-from spvt_rl.verify.falsify import SoundnessError, check_disjoint, falsify, rollout
+from spvt_rl.verify.falsify import (
+    FalsifySettings,
+    SoundnessError,
+    check_disjoint,
+    falsify,
+    rollout,
+)
 
 F64 = torch.float64
 
@@ -17,7 +23,7 @@ F64 = torch.float64
 def test_certain_violations_are_found_and_witnesses_replay(toy_task, toy_models):
     gen, ctrl = toy_models
     s0 = torch.tensor([[0.79, 0.1], [0.9, 0.0], [0.0, 0.0]], dtype=F64)
-    res = falsify(gen, ctrl, toy_task, s0, K=3, samples=4, pgd_steps=2, seed=0)
+    res = falsify(gen, ctrl, toy_task, s0, 3, FalsifySettings(samples=4, pgd_steps=2), seed=0)
     # 0.79 + 0.25 sin(0.1) > 0.8 whatever the steering; 0.9 starts unsafe; the centre cannot
     # leave the lane in 3 steps (|d_3| <= 0.25 (tan30 * 0.1) * 3 < 0.05)
     assert res.first_unsafe.tolist() == [1, 0, -1]
@@ -29,8 +35,8 @@ def test_certain_violations_are_found_and_witnesses_replay(toy_task, toy_models)
 def test_gradient_search_finds_what_random_sampling_misses(toy_task, steered_models):
     gen, ctrl = steered_models
     s0 = torch.tensor([[0.55, 0.0], [-0.55, 0.0]], dtype=F64)
-    lucky = falsify(gen, ctrl, toy_task, s0, K=10, samples=1, pgd_steps=0, seed=3)
-    searched = falsify(gen, ctrl, toy_task, s0, K=10, samples=1, pgd_steps=6, seed=3)
+    lucky = falsify(gen, ctrl, toy_task, s0, 10, FalsifySettings(samples=1, pgd_steps=0), seed=3)
+    searched = falsify(gen, ctrl, toy_task, s0, 10, FalsifySettings(samples=1, pgd_steps=6), seed=3)
     assert (lucky.first_unsafe < 0).all()
     assert (searched.first_unsafe > 0).all()
     # the witness is a concrete unsafe trajectory with every z inside the latent box
@@ -41,14 +47,23 @@ def test_gradient_search_finds_what_random_sampling_misses(toy_task, steered_mod
     assert (margins.min(dim=0).values < 0).all()
     # refining only the half closest to failing still finds the edge state, skips the centre
     mixed = torch.tensor([[0.0, 0.0], [0.55, 0.0]], dtype=F64)
-    half = falsify(gen, ctrl, toy_task, mixed, K=10, samples=1, pgd_steps=6, pgd_fraction=0.5)
+    half = falsify(
+        gen, ctrl, toy_task, mixed, 10, FalsifySettings(samples=1, pgd_steps=6, pgd_fraction=0.5)
+    )
     assert half.first_unsafe[0] < 0 < half.first_unsafe[1]
 
 
 def test_search_dtype_witnesses_are_replayed_in_the_checking_dtype(toy_task, steered_models):
     gen, ctrl = steered_models
     s0 = torch.tensor([[0.55, 0.0]], dtype=F64)
-    res = falsify(gen, ctrl, toy_task, s0, K=10, samples=2, pgd_steps=6, search_dtype=torch.float32)
+    res = falsify(
+        gen,
+        ctrl,
+        toy_task,
+        s0,
+        10,
+        FalsifySettings(samples=2, pgd_steps=6, search_dtype=torch.float32),
+    )
     assert res.witnesses.dtype == F64 and res.first_unsafe.item() > 0
 
 
@@ -78,7 +93,7 @@ def test_run_spv_fails_loudly_when_verification_claims_a_falsified_state(
     with pytest.raises(SoundnessError, match="SOUNDNESS BUG"):
         spv.run_spv(
             gen, {"broken": ctrl}, toy_task, states, K, "ibp", tmp_path, progress=False,
-            falsify_options={"samples": 2, "pgd_steps": 6, "search_dtype": "float64"},
+            falsification=FalsifySettings(samples=2, pgd_steps=6),
         )  # fmt: skip
     assert "SOUNDNESS BUG" in (tmp_path / "summary.md").read_text()
 
@@ -86,5 +101,5 @@ def test_run_spv_fails_loudly_when_verification_claims_a_falsified_state(
 def test_safe_states_are_not_falsified(toy_task, steered_models):
     gen, ctrl = steered_models
     s0 = torch.tensor([[0.0, 0.0], [0.1, -math.radians(2)]], dtype=F64)
-    res = falsify(gen, ctrl, toy_task, s0, K=3, samples=8, pgd_steps=8)
+    res = falsify(gen, ctrl, toy_task, s0, 3, FalsifySettings(samples=8, pgd_steps=8))
     assert (res.first_unsafe < 0).all()

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from spvt_rl.verify.falsify import check_disjoint, falsify
+from spvt_rl.verify.falsify import FalsifySettings, check_disjoint, falsify
 from spvt_rl.verify.reach import action_bounds, reach
 
 F64 = torch.float64
@@ -151,7 +151,7 @@ def test_no_verified_state_is_falsified(toy_task, toy_models):
     lo[:8, 0] = lo[:8, 0].sign() * 0.7  # some states near the lane edge
     K = 8
     res = reach(gen, ctrl, toy_task, lo, lo, K, "crown")
-    fal = falsify(gen, ctrl, toy_task, lo, K, samples=8, pgd_steps=8, seed=1)
+    fal = falsify(gen, ctrl, toy_task, lo, K, FalsifySettings(samples=8, pgd_steps=8), seed=1)
     check_disjoint(res.verified_steps, fal.first_unsafe)
     assert (res.verified_steps == K).any() and (fal.first_unsafe >= 0).any()  # both non-trivial
 

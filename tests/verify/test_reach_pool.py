@@ -13,6 +13,7 @@ import torch
 from spvt_rl.models.controller import MLPController
 from spvt_rl.models.generator import MLPGenerator
 from spvt_rl.tasks import make_task
+from spvt_rl.verify.falsify import FalsifySettings
 from spvt_rl.verify.spv import (
     falsify_controller,
     reach_counts,
@@ -36,20 +37,21 @@ def test_two_reach_processes_give_the_counts_of_one_process(tmp_path):
     assert len(set(alone.tolist())) > 2  # a horizon where the counts differ between states
     pooled = run_spv(
         gen, {"c": ctrl}, task, states, 12, out_dir=tmp_path, workers=2, chunk_size=5,
-        progress=False, falsify_options={"enabled": False},
+        progress=False, falsification=None,
     )  # fmt: skip
     np.testing.assert_array_equal(pooled["c"].verified_steps, alone)
     assert "reach processes: 2" in (tmp_path / "summary.md").read_text()
     # the step-0 widths and the falsifier's witnesses do not depend on the process either
     _, widths = reach_counts(gen, ctrl, task, states, 12, "crown", chunk_size=5, progress=False)
-    witnesses = falsify_controller(gen, ctrl, task, states, 40, chunk_size=5, progress=False)
+    search = FalsifySettings(chunk_size=5)
+    witnesses = falsify_controller(gen, ctrl, task, states, 40, search, progress=False)
     assert (witnesses >= 0).any()  # random networks leave the lane within 40 steps
     with reach_pool(2) as pool:
         _, pooled_widths = reach_counts(
             gen, ctrl, task, states, 12, "crown", chunk_size=5, progress=False, pool=pool
         )
         pooled_witnesses = falsify_controller(
-            gen, ctrl, task, states, 40, chunk_size=5, progress=False, pool=pool
+            gen, ctrl, task, states, 40, search, progress=False, pool=pool
         )
     np.testing.assert_array_equal(pooled_widths, widths)
     np.testing.assert_array_equal(pooled_witnesses, witnesses)

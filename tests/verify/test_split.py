@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from spvt_rl.verify.dynamics_only import dynamics_only_reach
-from spvt_rl.verify.falsify import check_disjoint, falsify
+from spvt_rl.verify.falsify import FalsifySettings, check_disjoint, falsify
 from spvt_rl.verify.reach import reach
 from spvt_rl.verify.split import check_split, merge_pieces, piece_counts, regrid, split_boxes
 from tests.verify.conftest import make_toy_models
@@ -202,7 +202,7 @@ def test_no_split_verified_state_is_falsified(task):
     s0[:16, 0] = s0[:16, 0].sign() * 0.75  # near the lane edge
     K = 20
     res = reach(gen, ctrl, task, s0, s0, K, "crown", split_widths=[0.005, 0.002], max_pieces=16)
-    fal = falsify(gen, ctrl, task, s0, K, samples=8, pgd_steps=8, seed=4)
+    fal = falsify(gen, ctrl, task, s0, K, FalsifySettings(samples=8, pgd_steps=8), seed=4)
     check_disjoint(res.verified_steps, fal.first_unsafe)
     assert (res.verified_steps == K).any()
 
