@@ -37,7 +37,7 @@ from spvt_rl.reports.assumption1 import plot_mse_vs_latent_dim, write_latent_tab
 from spvt_rl.runtime import make_generator, resolve_device, torch_threads
 from spvt_rl.tasks import make_task
 from spvt_rl.tasks.base import Task
-from spvt_rl.trainers.inversion import invert_latents
+from spvt_rl.trainers.inversion import InversionSettings, invert_latents
 
 log = logging.getLogger(__name__)
 
@@ -122,12 +122,14 @@ def _invert(cfg, settings, generator, images, conditions, latent_dim, bound, ini
         conditions,
         latent_dim,
         bound,
-        restarts=int(settings["restarts"]),
-        steps=int(settings["steps"]),
-        lr=float(settings["lr"]),
+        InversionSettings(
+            restarts=int(settings["restarts"]),
+            steps=int(settings["steps"]),
+            lr=float(settings["lr"]),
+            chunk=int(cfg.invert.chunk),
+        ),
         init=init,
         rng=make_generator(int(cfg.seed) + 7),
-        chunk=int(cfg.invert.chunk),
         progress=bool(cfg.invert.progress),
     )
 

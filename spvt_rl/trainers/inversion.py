@@ -19,6 +19,18 @@ from tqdm.auto import tqdm
 QUANTILES = (0.5, 0.9, 0.95, 0.99, 1.0)
 
 
+@dataclass(frozen=True)
+class InversionSettings:
+    """The search of `invert_latents` (`conf/config.yaml: invert` sets the CLI's): `restarts`
+    starts per image (uniform in the latent box, or a warm start first), `steps` Adam steps at
+    learning rate `lr` (cosine-annealed to 5% of it), `chunk` (image, start) pairs at once."""
+
+    restarts: int = 8
+    steps: int = 300
+    lr: float = 0.05
+    chunk: int = 4096
+
+
 @dataclass
 class InversionResult:
     """Per image: the best latent found, its MSE and the residual o - g(s, z*)."""
@@ -63,26 +75,25 @@ def invert_latents(
     conditions: Tensor,
     latent_dim: int,
     latent_bound: float,
+    settings: InversionSettings | None = None,
     *,
-    restarts: int = 8,
-    steps: int = 300,
-    lr: float = 0.05,
     init: Tensor | None = None,
     rng: torch.Generator | None = None,
-    chunk: int = 4096,
     progress: bool = True,
 ) -> InversionResult:
-    """Projected Adam over z in [-latent_bound, latent_bound]^latent_dim for every image.
+    """Projected Adam over z in [-latent_bound, latent_bound]^latent_dim for every image, as
+    `settings` (None: `InversionSettings()`) asks.
 
-    `restarts` starts per image (uniform in the box; with `init` [N, latent_dim], the first start
-    is `init` clipped into the box). `chunk` bounds the number of (image, start) pairs optimised
-    at once. The generator is used in eval mode and is not modified.
+    With `init` [N, latent_dim], the first start of each image is `init` clipped into the box.
+    The generator is used in eval mode and is not modified.
     """
     if images.ndim != 4 or conditions.ndim != 2 or images.shape[0] != conditions.shape[0]:
         raise ValueError(
             f"need images [N, C, H, W] and conditions [N, c]; got {tuple(images.shape)} and "
             f"{tuple(conditions.shape)}"
         )
+    opts = settings or InversionSettings()
+    restarts, steps = int(opts.restarts), int(opts.steps)
     if restarts < 1 or steps < 0:
         raise ValueError("restarts must be >= 1 and steps >= 0")
     if init is not None and init.shape != (images.shape[0], latent_dim):
@@ -90,14 +101,14 @@ def invert_latents(
     was_training = generator.training
     generator.eval()
     n = images.shape[0]
-    per_chunk = max(1, chunk // restarts)
+    per_chunk = max(1, int(opts.chunk) // restarts)
     zs, mses, residuals = [], [], []
     bar = tqdm(total=n, desc="latent inversion", disable=not progress, dynamic_ncols=True)
     for i in range(0, n, per_chunk):
         o, c = images[i : i + per_chunk], conditions[i : i + per_chunk]
         start = None if init is None else init[i : i + per_chunk]
         z, mse = _invert_chunk(
-            generator, o, c, latent_dim, latent_bound, restarts, steps, lr, start, rng
+            generator, o, c, latent_dim, latent_bound, restarts, steps, float(opts.lr), start, rng
         )
         with torch.no_grad():
             residuals.append(o - generator(z, c))
