@@ -16,14 +16,7 @@ import torch
 from torch import Tensor
 
 from spvt_rl.tasks.base import Task
-from spvt_rl.verify.split import (
-    DEFAULT_MAX_PIECES,
-    all_pieces_safe,
-    check_split,
-    merge_pieces,
-    regrid,
-    split_boxes,
-)
+from spvt_rl.verify import split
 
 
 @dataclass
@@ -50,6 +43,8 @@ def dynamics_only_step(task: Task, lo: Tensor, hi: Tensor) -> tuple[Tensor, Tens
 
 
 def safe_rows(task: Task, lo: Tensor, hi: Tensor) -> Tensor:
+    """Bool [B]: boxes [lo, hi] that are finite and inside the safe set (a NaN or infinite
+    bound never counts as safe)."""
     finite = torch.isfinite(lo).all(dim=1) & torch.isfinite(hi).all(dim=1)
     return task.box_is_safe(lo, hi) & finite
 
@@ -61,11 +56,11 @@ def dynamics_only_reach(
     K: int,
     *,
     split_widths: Sequence[float | None] | None = None,
-    max_pieces: int = DEFAULT_MAX_PIECES,
+    max_pieces: int = split.DEFAULT_MAX_PIECES,
 ) -> DynamicsOnlyReach:
     """K steps of sound boxes from [s0_lo, s0_hi] with the action box the full range; with
     `split_widths` each sample's set is a union of pieces as in `reach`."""
-    widths = check_split(split_widths, task.state_dim, max_pieces)
+    widths = split.check_split(split_widths, task.state_dim, max_pieces)
     lo, hi = s0_lo, s0_hi
     batch = lo.shape[0]
     active = safe_rows(task, lo, hi)
@@ -75,7 +70,7 @@ def dynamics_only_reach(
     if widths is None:
         pieces = (lo[rows], hi[rows], rows)
     else:
-        p_lo, p_hi, local = split_boxes(lo[rows], hi[rows], widths, max_pieces)
+        p_lo, p_hi, local = split.split_boxes(lo[rows], hi[rows], widths, max_pieces)
         pieces = (p_lo, p_hi, rows[local])
     with torch.no_grad():
         for k in range(int(K)):
@@ -83,15 +78,15 @@ def dynamics_only_reach(
             if owner.numel():
                 n_lo, n_hi = dynamics_only_step(task, p_lo, p_hi)
                 idx = torch.unique(owner)
-                ok = all_pieces_safe(safe_rows(task, n_lo, n_hi), owner, batch)[idx]
-                h_lo, h_hi = merge_pieces(n_lo, n_hi, owner, batch)
+                ok = split.all_pieces_safe(safe_rows(task, n_lo, n_hi), owner, batch)[idx]
+                h_lo, h_hi = split.merge_pieces(n_lo, n_hi, owner, batch)
                 lo, hi = lo.index_copy(0, idx, h_lo[idx]), hi.index_copy(0, idx, h_hi[idx])
                 steps[idx[ok]] = k + 1
                 active[idx[~ok]] = False
                 keep = active[owner]
                 pieces = (n_lo[keep], n_hi[keep], owner[keep])
                 if widths is not None and k + 1 < int(K):
-                    pieces = regrid(*pieces, widths, max_pieces)
+                    pieces = split.regrid(*pieces, widths, max_pieces)
             los.append(lo)
             his.append(hi)
     return DynamicsOnlyReach(torch.stack(los), torch.stack(his), steps)

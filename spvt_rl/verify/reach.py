@@ -45,7 +45,7 @@ from torch import Tensor, nn
 from spvt_rl.bounds import InputRows, compute_bounds
 from spvt_rl.models.closed_loop import perception_module
 from spvt_rl.tasks.base import Task
-from spvt_rl.verify.dynamics_only import dynamics_only_reach
+from spvt_rl.verify.dynamics_only import dynamics_only_reach, safe_rows
 from spvt_rl.verify.fusion import bound_composition
 from spvt_rl.verify.split import (
     DEFAULT_MAX_PIECES,
@@ -342,17 +342,13 @@ def _split_step(bound_step: Callable, task: Task, pieces: tuple, n_boxes: int) -
     boxes, whether every next piece is safe, and the next pieces (`spvt_rl.verify.split`)."""
     p_lo, p_hi, owner = pieces
     a_lo, a_hi, n_lo, n_hi = bound_step(p_lo, p_hi)
-    ok = all_pieces_safe(task.box_is_safe(n_lo, n_hi) & _finite_rows(n_lo, n_hi), owner, n_boxes)
+    ok = all_pieces_safe(safe_rows(task, n_lo, n_hi), owner, n_boxes)
     return (
         *merge_pieces(a_lo, a_hi, owner, n_boxes),
         *merge_pieces(n_lo, n_hi, owner, n_boxes),
         ok,
         (n_lo, n_hi, owner),
     )
-
-
-def _finite_rows(lo: Tensor, hi: Tensor) -> Tensor:
-    return torch.isfinite(lo).all(dim=1) & torch.isfinite(hi).all(dim=1)
 
 
 def _check_inputs(task: Task, s0_lo: Tensor, s0_hi: Tensor, horizon: int) -> None:
@@ -461,7 +457,7 @@ def _reach(
     stop_when_decided, stop_when_saturated = stops
     batch, device = s0_lo.shape[0], s0_lo.device
     lo, hi = s0_lo, s0_hi
-    active = task.box_is_safe(lo, hi) & _finite_rows(lo, hi)
+    active = safe_rows(task, lo, hi)
     steps = torch.where(active, 0, -1).to(torch.long)
     los, his, masks = [lo], [hi], [torch.ones(batch, dtype=torch.bool, device=device)]
     a_dim = task.action_dim
@@ -500,7 +496,7 @@ def _reach(
         if pieces is None:
             sub_lo, sub_hi = lo.index_select(0, idx), hi.index_select(0, idx)
             a_lo, a_hi, n_lo, n_hi = bound_step(sub_lo, sub_hi)
-            ok = task.box_is_safe(n_lo, n_hi) & _finite_rows(n_lo, n_hi)
+            ok = safe_rows(task, n_lo, n_hi)
         else:
             live = active[pieces[2]]
             pieces = tuple(t[live] for t in pieces)
