@@ -135,19 +135,12 @@ class Mjcf:
         random: float = 0.0,
         kind: str = "2d",
     ) -> str:
-        attrs = {
-            "name": name,
-            "type": kind,
-            "builtin": builtin,
-            "rgb1": fmt(rgb1),
-            "rgb2": fmt(rgb2),
-            "width": str(size),
-            "height": str(size),
-        }
-        if mark is not None:
-            attrs.update(mark=mark, markrgb=fmt(markrgb), random=fmt(random))
-        self.root.asset.add("texture", **attrs)
-        return name
+        marked = mark is not None  # the mark's colour and noise only go with a mark
+        return self._asset(
+            "texture", name=name, type=kind, builtin=builtin, rgb1=rgb1, rgb2=rgb2, width=size,
+            height=size, mark=mark, markrgb=markrgb if marked else None,
+            random=random if marked else None,
+        )  # fmt: skip
 
     def material(
         self,
@@ -162,18 +155,18 @@ class Mjcf:
         emission: float = 0.0,
         reflectance: float = 0.0,
     ) -> str:
-        attrs = {
-            "name": name,
-            "rgba": fmt(rgba),
-            "specular": fmt(specular),
-            "shininess": fmt(shininess),
-            "emission": fmt(emission),
-            "reflectance": fmt(reflectance),
-        }
-        if texture is not None:
-            attrs.update(texture=texture, texrepeat=fmt(texrepeat), texuniform=fmt(texuniform))
-        self.root.asset.add("material", **attrs)
-        return name
+        textured = texture is not None  # the texture's tiling only goes with a texture
+        return self._asset(
+            "material", name=name, rgba=rgba, specular=specular, shininess=shininess,
+            emission=emission, reflectance=reflectance, texture=texture,
+            texrepeat=texrepeat if textured else None, texuniform=texuniform if textured else None,
+        )  # fmt: skip
+
+    def _asset(self, kind: str, **attrs: object) -> str:
+        """Add one `kind` element to the assets, its attributes as MJCF text (None: left out),
+        and return its name."""
+        self.root.asset.add(kind, **{k: fmt(v) for k, v in attrs.items() if v is not None})
+        return str(attrs["name"])
 
     def mesh(self, name: str, vertices: Sequence[Vec]) -> str:
         """A convex mesh from its vertices (MuJoCo takes the convex hull)."""
