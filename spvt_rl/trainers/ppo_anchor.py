@@ -25,7 +25,7 @@ from spvt_rl import atomic
 from spvt_rl.trainers.ppo_common import (
     PPOObjectiveSettings,
     make_collector,
-    make_ppo_modules,
+    ppo_modules_for,
     ppo_update,
 )
 
@@ -68,18 +68,7 @@ def train_ppo_anchor(
     Returns one record per update (frames, mean reward per step, losses, exploration scale).
     """
     s = settings
-    modules = make_ppo_modules(
-        controller,
-        action_dim,
-        state_dim,
-        critic_hidden=s.critic_hidden,
-        gamma=s.gamma,
-        lmbda=s.gae_lambda,
-        clip_epsilon=s.clip_epsilon,
-        entropy_coeff=s.entropy_coeff,
-        critic_coeff=s.critic_coeff,
-        init_scale=s.init_scale,
-    )
+    modules = ppo_modules_for(controller, action_dim, state_dim, s)
     modules.loss.to(device)
     optimizer = torch.optim.Adam(modules.loss.parameters(), lr=s.lr)
     frames, history = 0, []

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -144,6 +145,20 @@ def make_ppo_modules(
     )
     advantage = GAE(gamma=gamma, lmbda=lmbda, value_network=critic, average_gae=False)
     return PPOModules(controller, actor, critic, loss, advantage)
+
+
+def ppo_modules_for(
+    controller: nn.Module, action_dim: int, state_dim: int, settings: Any
+) -> PPOModules:
+    """`make_ppo_modules` with a trainer's settings: any object with `PPOObjectiveSettings`'
+    critic_hidden, gamma, gae_lambda, clip_epsilon, entropy_coeff and critic_coeff, plus
+    init_scale (the anchor's PPO, PPO + safety and RESPO)."""
+    s = settings
+    return make_ppo_modules(
+        controller, action_dim, state_dim, critic_hidden=s.critic_hidden, gamma=s.gamma,
+        lmbda=s.gae_lambda, clip_epsilon=s.clip_epsilon, entropy_coeff=s.entropy_coeff,
+        critic_coeff=s.critic_coeff, init_scale=s.init_scale,
+    )  # fmt: skip
 
 
 def make_collector(

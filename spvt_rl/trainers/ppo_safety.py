@@ -30,7 +30,7 @@ from spvt_rl.objectives import SafetyLoss
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.collector_loop import CollectorLoop
 from spvt_rl.trainers.curriculum import Curriculum
-from spvt_rl.trainers.ppo_common import PPOObjectiveSettings, make_ppo_modules, ppo_update
+from spvt_rl.trainers.ppo_common import PPOObjectiveSettings, ppo_modules_for, ppo_update
 from spvt_rl.trainers.supervised import AdaptiveSettings, StateDraw
 
 
@@ -104,11 +104,7 @@ class PPOSafetySPVT(CollectorLoop):
         self.controller = copy.deepcopy(anchor).eval()
         for p in self.controller.parameters():
             p.requires_grad_(True)
-        self.modules = make_ppo_modules(
-            self.controller, task.action_dim, task.state_dim, critic_hidden=s.critic_hidden,
-            gamma=s.gamma, lmbda=s.gae_lambda, clip_epsilon=s.clip_epsilon,
-            entropy_coeff=s.entropy_coeff, critic_coeff=s.critic_coeff, init_scale=s.init_scale,
-        )  # fmt: skip
+        self.modules = ppo_modules_for(self.controller, task.action_dim, task.state_dim, s)
         self.modules.loss.to(self.device)
         self.optimizer = torch.optim.Adam(self.modules.loss.parameters(), lr=s.lr)
         self.safety = SafetyLoss(

@@ -27,7 +27,7 @@ from spvt_rl.trainers.collector_loop import BaselineLoop, LoopSettings
 from spvt_rl.trainers.ppo_common import (
     PPOModules,
     actor_critic_adam,
-    make_ppo_modules,
+    ppo_modules_for,
     ppo_update,
 )
 
@@ -75,11 +75,7 @@ class RESPOTrainer(BaselineLoop):
     def build(self) -> None:
         """The networks, loss and optimiser (after `BaselineLoop.__init__`'s common part)."""
         s, task = self.settings, self.task
-        ppo = make_ppo_modules(
-            self.controller, task.action_dim, task.state_dim, critic_hidden=s.critic_hidden,
-            gamma=s.gamma, lmbda=s.gae_lambda, clip_epsilon=s.clip_epsilon,
-            entropy_coeff=s.entropy_coeff, critic_coeff=s.critic_coeff, init_scale=s.init_scale,
-        )  # fmt: skip
+        ppo = ppo_modules_for(self.controller, task.action_dim, task.state_dim, s)
         self.reward_gae = ppo.advantage
         self.reward_gae.set_keys(advantage="reward_advantage")
         self.cost_critic = ValueOperator(
