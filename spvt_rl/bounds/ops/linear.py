@@ -94,22 +94,31 @@ class _ConvFields(AffineOp):
     weight_err: Tensor | None = None  # as in DenseOp
     bias_err: Tensor | None = None
 
+    def _correlate(self, x: Tensor, w: Tensor, bias: Tensor | None = None) -> Tensor:
+        """`conv2d` of x with weight w and this op's stride, padding, dilation and groups."""
+        return F.conv2d(x, w, bias, self.stride, self.padding, self.dilation, self.groups)
+
+    def _transpose(
+        self, x: Tensor, w: Tensor, output_padding: tuple[int, int], bias: Tensor | None = None
+    ) -> Tensor:
+        """`conv_transpose2d` of x with weight w and this op's geometry: a transposed
+        convolution's forward pass, and a convolution's backward (its adjoint)."""
+        return F.conv_transpose2d(
+            x, w, bias, self.stride, self.padding, output_padding, self.groups, self.dilation
+        )
+
 
 @dataclass
 class Conv2dOp(_ConvFields):
     """2-D convolution with zero padding."""
 
     def forward(self, x: Tensor) -> Tensor:
-        return F.conv2d(
-            x, self.weight, self.bias, self.stride, self.padding, self.dilation, self.groups
-        )
+        return self._correlate(x, self.weight, self.bias)
 
     def ibp(self, bounds: Interval) -> Interval:
         c, r = _centre_radius(bounds)
         c = self.forward(c)
-        r = F.conv2d(
-            r, self.weight.abs(), None, self.stride, self.padding, self.dilation, self.groups
-        )
+        r = self._apply(r, self.weight.abs())
         return c - r, c + r
 
     def _output_padding(self) -> tuple[int, int]:
@@ -127,21 +136,13 @@ class Conv2dOp(_ConvFields):
 
     def backward(self, A: Tensor) -> tuple[list[Tensor | None], Tensor | None]:
         lead = A.shape[:2]
-        A_in = F.conv_transpose2d(
-            A.reshape(-1, *self.shape),
-            self.weight,
-            None,
-            self.stride,
-            self.padding,
-            self._output_padding(),
-            self.groups,
-            self.dilation,
-        ).reshape(*lead, *self.in_shape)
+        A_in = self._transpose(A.reshape(-1, *self.shape), self.weight, self._output_padding())
+        A_in = A_in.reshape(*lead, *self.in_shape)
         bias = None if self.bias is None else A.sum((-1, -2)).matmul(self.bias)
         return [A_in], bias
 
     def _apply(self, m: Tensor, w: Tensor) -> Tensor:
-        return F.conv2d(m, w, None, self.stride, self.padding, self.dilation, self.groups)
+        return self._correlate(m, w)
 
     def budget(self, mags: list[Tensor]) -> Tensor:
         w = self.weight
@@ -172,43 +173,17 @@ class ConvTranspose2dOp(_ConvFields):
     output_padding: tuple[int, int] = (0, 0)
 
     def forward(self, x: Tensor) -> Tensor:
-        return F.conv_transpose2d(
-            x,
-            self.weight,
-            self.bias,
-            self.stride,
-            self.padding,
-            self.output_padding,
-            self.groups,
-            self.dilation,
-        )
+        return self._transpose(x, self.weight, self.output_padding, self.bias)
 
     def ibp(self, bounds: Interval) -> Interval:
         c, r = _centre_radius(bounds)
         c = self.forward(c)
-        r = F.conv_transpose2d(
-            r,
-            self.weight.abs(),
-            None,
-            self.stride,
-            self.padding,
-            self.output_padding,
-            self.groups,
-            self.dilation,
-        )
+        r = self._apply(r, self.weight.abs())
         return c - r, c + r
 
     def backward(self, A: Tensor) -> tuple[list[Tensor | None], Tensor | None]:
         lead = A.shape[:2]
-        A_in = F.conv2d(
-            A.reshape(-1, *self.shape),
-            self.weight,
-            None,
-            self.stride,
-            self.padding,
-            self.dilation,
-            self.groups,
-        )
+        A_in = self._correlate(A.reshape(-1, *self.shape), self.weight)
         # with output_padding >= stride (allowed when the dilation is larger) the correlation
         # also covers positions past the input: they are no inputs, drop them
         A_in = A_in[..., : self.in_shape[1], : self.in_shape[2]].reshape(*lead, *self.in_shape)
@@ -216,10 +191,7 @@ class ConvTranspose2dOp(_ConvFields):
         return [A_in], bias
 
     def _apply(self, m: Tensor, w: Tensor) -> Tensor:
-        return F.conv_transpose2d(
-            m, w, None, self.stride, self.padding, self.output_padding, self.groups,
-            self.dilation,
-        )  # fmt: skip
+        return self._transpose(m, w, self.output_padding)
 
     def budget(self, mags: list[Tensor]) -> Tensor:
         w = self.weight
