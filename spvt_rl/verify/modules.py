@@ -16,7 +16,7 @@ module, traced once. Keys are constructor arguments.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDictBase
@@ -31,7 +31,10 @@ from spvt_rl.verify.reach import SATURATION_TOL, next_box, normalise_method, ste
 
 
 class _BoundModule(TensorDictModuleBase):
-    """Shared set-up: the models, the bound method and the persistent composition."""
+    """Shared set-up: the models, the bound method and the persistent composition.
+    `KEY_ROLES`: what each in_key and out_key holds (their counts are checked)."""
+
+    KEY_ROLES: ClassVar[tuple[tuple[str, ...], tuple[str, ...]]] = ((), ())
 
     def __init__(
         self,
@@ -47,6 +50,13 @@ class _BoundModule(TensorDictModuleBase):
         out_keys: Sequence[NestedKey],
     ) -> None:
         super().__init__()
+        roles_in, roles_out = self.KEY_ROLES
+        if len(in_keys) != len(roles_in) or len(out_keys) != len(roles_out):
+            raise ValueError(
+                f"{type(self).__name__} takes {len(roles_in)} in_keys ({', '.join(roles_in)}) "
+                f"and {len(roles_out)} out_keys ({', '.join(roles_out)}), got {list(in_keys)} "
+                f"and {list(out_keys)}"
+            )
         if image_eps < 0:
             raise ValueError(f"image_eps must be >= 0, got {image_eps}")
         self.generator = unwrap(generator)
@@ -73,6 +83,8 @@ class _BoundModule(TensorDictModuleBase):
 class ActionBounds(_BoundModule):
     """State box -> sound action box (see the module docstring)."""
 
+    KEY_ROLES = (("state low", "state high"), ("action low", "action high"))
+
     def __init__(
         self,
         generator: nn.Module,
@@ -85,8 +97,6 @@ class ActionBounds(_BoundModule):
         in_keys: Sequence[NestedKey] = (("state_box", "low"), ("state_box", "high")),
         out_keys: Sequence[NestedKey] = (("action_box", "low"), ("action_box", "high")),
     ) -> None:
-        if len(in_keys) != 2 or len(out_keys) != 2:
-            raise ValueError("ActionBounds takes two in_keys (low, high) and two out_keys")
         super().__init__(
             generator, controller, task, method=method, image_eps=image_eps, coupled=False,
             bound_options=bound_options, in_keys=in_keys, out_keys=out_keys,
@@ -117,6 +127,8 @@ class ReachBounds(_BoundModule):
     would return (boxes only grow from there), at a fraction of the cost.
     """
 
+    KEY_ROLES = (("state",), ("reach low", "reach high", "verified steps"))
+
     def __init__(
         self,
         generator: nn.Module,
@@ -132,8 +144,6 @@ class ReachBounds(_BoundModule):
         in_keys: Sequence[NestedKey] = ("state",),
         out_keys: Sequence[NestedKey] = (("reach", "low"), ("reach", "high"), "verified_steps"),
     ) -> None:
-        if len(in_keys) != 1 or len(out_keys) != 3:
-            raise ValueError("ReachBounds takes one in_key (state) and three out_keys")
         super().__init__(
             generator, controller, task, method=method, image_eps=image_eps, coupled=coupled,
             bound_options=bound_options, in_keys=in_keys, out_keys=out_keys,

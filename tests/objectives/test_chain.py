@@ -79,6 +79,14 @@ def test_reach_bounds_contain_sampled_trajectories(chain) -> None:
         assert not (ever_unsafe & (steps >= k)).any()
 
 
+def test_bound_modules_name_the_keys_they_take(chain) -> None:
+    task, gen, ctrl = chain
+    with pytest.raises(ValueError, match=r"ActionBounds takes 2 in_keys \(state low, state high\)"):
+        ActionBounds(gen, ctrl, task, in_keys=("lo",))
+    with pytest.raises(ValueError, match=r"ReachBounds takes 1 in_keys .* 3 out_keys"):
+        ReachBounds(gen, ctrl, task, out_keys=("lo", "hi"))
+
+
 def test_safety_loss_from_chain_modules_with_renamed_keys_trains(chain) -> None:
     task, gen, ctrl = chain
     gen, ctrl = gen.float(), ctrl.float()
