@@ -55,6 +55,19 @@ def frozen_copy(module: nn.Module) -> nn.Module:
     return frozen
 
 
+@dataclass
+class SafetyTermSettings:
+    """A trainer's safety term (`conf/config.yaml: loss`): its weight lambda_2, the bound
+    method inside the loss, Assumption 1's epsilon, the saturated-sample skip and the coupled
+    step (see `SafetyLoss`). The SPVT trainers' settings classes extend it."""
+
+    lambda_safety: float = 1.0
+    bounds: str = "crown"
+    image_eps: float = 0.0
+    skip_saturated: bool = True
+    coupled_step: bool = True
+
+
 def check_eval_batchnorm(module: nn.Module, what: str) -> None:
     """Sound, batch-independent bounds need BatchNorm's running statistics (eval mode)."""
     for sub in module.modules():
@@ -145,6 +158,25 @@ class SafetyLoss(LossModule):
         self.horizon = horizon  # K >= 2 (the score divides by K - 1)
         self.weight = float(weight)
         self.register_buffer("beta", torch.as_tensor(task.safety_beta, dtype=torch.float32))
+
+    @classmethod
+    def from_settings(
+        cls,
+        generator: nn.Module,
+        controller: nn.Module,
+        task: Task,
+        settings: SafetyTermSettings,
+        *,
+        horizon: int,
+        bound_options: Mapping[str, Any] | None = None,
+    ) -> SafetyLoss:
+        """The loss a trainer's `SafetyTermSettings` describe, at horizon K = `horizon`."""
+        s = settings
+        return cls(
+            generator, controller, task, horizon=horizon, bounds=s.bounds, image_eps=s.image_eps,
+            weight=s.lambda_safety, bound_options=bound_options, skip_saturated=s.skip_saturated,
+            coupled=s.coupled_step,
+        )  # fmt: skip
 
     @property
     def functional(self) -> bool:

@@ -9,7 +9,6 @@ moves the progress bar. `fit(stop_after)` stops after that many batches (a resum
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from collections.abc import Mapping
@@ -26,7 +25,7 @@ from spvt_rl.loggers import log_scalars
 from spvt_rl.tasks.base import Task
 from spvt_rl.tasks.env import make_task_env
 from spvt_rl.trainers.ppo_common import make_collector
-from spvt_rl.trainers.resumable import Resumable, rng_states, set_rng_states
+from spvt_rl.trainers.resumable import Resumable, rng_states, set_rng_states, trainable_copy
 
 
 class CollectorLoop(Resumable):
@@ -210,9 +209,7 @@ class BaselineLoop(CollectorLoop):
         self.logger = logger
         self.device = torch.device(device)
         self.rng = torch.Generator().manual_seed(self.seed)
-        self.controller = copy.deepcopy(anchor).eval()
-        for p in self.controller.parameters():
-            p.requires_grad_(True)
+        self.controller = trainable_copy(anchor)
         self.total_batches, self.frames_per_batch = settings.batches, settings.frames_per_batch
         self.num_envs, self.obs, self.progress = settings.num_envs, settings.obs, settings.progress
         self.build()

@@ -15,7 +15,6 @@ environments (episodes in flight are not restored).
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -26,16 +25,17 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
 
-from spvt_rl.objectives import SafetyLoss
+from spvt_rl.objectives import SafetyLoss, SafetyTermSettings
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.collector_loop import CollectorLoop
 from spvt_rl.trainers.curriculum import Curriculum
 from spvt_rl.trainers.ppo_common import PPOObjectiveSettings, ppo_modules_for, ppo_update
+from spvt_rl.trainers.resumable import trainable_copy
 from spvt_rl.trainers.supervised import AdaptiveSettings, StateDraw
 
 
 @dataclass
-class PPOSafetySettings(PPOObjectiveSettings):
+class PPOSafetySettings(PPOObjectiveSettings, SafetyTermSettings):
     """Hyperparameters of PPO + safety (defaults: the paper's SPVT table for the drone)."""
 
     total_steps: int = 100_000
@@ -45,12 +45,7 @@ class PPOSafetySettings(PPOObjectiveSettings):
     init_scale: float = 0.1
     num_envs: int = 8
     obs: str = "camera"
-    lambda_safety: float = 1.0
-    bounds: str = "crown"
-    image_eps: float = 0.0
     reward_target: float = 0.9
-    skip_saturated: bool = True
-    coupled_step: bool = True
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -101,16 +96,13 @@ class PPOSafetySPVT(CollectorLoop):
         self.logger = logger
         self.seed = int(seed)
         self.device = torch.device(device)
-        self.controller = copy.deepcopy(anchor).eval()
-        for p in self.controller.parameters():
-            p.requires_grad_(True)
+        self.controller = trainable_copy(anchor)
         self.modules = ppo_modules_for(self.controller, task.action_dim, task.state_dim, s)
         self.modules.loss.to(self.device)
         self.optimizer = torch.optim.Adam(self.modules.loss.parameters(), lr=s.lr)
-        self.safety = SafetyLoss(
-            generator, self.controller, task, horizon=curriculum.k_at(0), bounds=s.bounds,
-            image_eps=s.image_eps, weight=s.lambda_safety, bound_options=bound_options,
-            skip_saturated=s.skip_saturated, coupled=s.coupled_step,
+        self.safety = SafetyLoss.from_settings(
+            generator, self.controller, task, s, horizon=curriculum.k_at(0),
+            bound_options=bound_options,
         )  # fmt: skip
         self.data_rng = torch.Generator().manual_seed(self.seed)
         self.ppo_rng = torch.Generator().manual_seed(self.seed + 1)

@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
+from torch import nn
 
 from spvt_rl import atomic
 from spvt_rl.models.checkpoint import load_checkpoint
+
+
+def trainable_copy(anchor: nn.Module) -> nn.Module:
+    """The controller a trainer trains: a deep copy of the anchor in eval mode (BatchNorm
+    keeps its running statistics, which bounds need) with gradients on every parameter."""
+    controller = copy.deepcopy(anchor).eval()
+    for p in controller.parameters():
+        p.requires_grad_(True)
+    return controller
 
 
 def rng_states(*generators: torch.Generator) -> dict[str, Any]:

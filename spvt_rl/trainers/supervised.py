@@ -14,7 +14,6 @@ generator is frozen.
 
 from __future__ import annotations
 
-import copy
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -29,17 +28,17 @@ from tqdm.auto import tqdm
 from spvt_rl.data.adaptive import AdaptiveTrainingSet, PTarget
 from spvt_rl.loggers import log_scalars
 from spvt_rl.models.nuisance import LatentProjection
-from spvt_rl.objectives import ImitationLoss, SafetyLoss
+from spvt_rl.objectives import ImitationLoss, SafetyLoss, SafetyTermSettings
 from spvt_rl.tasks.base import Task
 from spvt_rl.trainers.curriculum import Curriculum
-from spvt_rl.trainers.resumable import Resumable, rng_states, set_rng_states
+from spvt_rl.trainers.resumable import Resumable, rng_states, set_rng_states, trainable_copy
 
 StateDraw = Callable[[int, torch.Generator], torch.Tensor]
 PERF_IMAGES = ("generator", "dataset", "auto")
 
 
 @dataclass
-class SupervisedSettings:
+class SupervisedSettings(SafetyTermSettings):
     """Hyperparameters of supervised SPVT (defaults: the paper's table, as in `conf/`)."""
 
     epochs: int = 100
@@ -50,13 +49,8 @@ class SupervisedSettings:
     weight_decay: float = 0.0
     max_grad_norm: float = 0.0
     lambda_perf: float = 0.25
-    lambda_safety: float = 1.0
     perf_target: str = "anchor"
     perf_images: str = "auto"
-    bounds: str = "crown"
-    image_eps: float = 0.0
-    skip_saturated: bool = True
-    coupled_step: bool = True
     project_latent: bool = False
     progress: bool = True
 
@@ -139,9 +133,7 @@ class SupervisedSPVT(Resumable):
         self.curriculum = curriculum
         self.checkpoint = checkpoint
         self.logger = logger
-        self.controller = copy.deepcopy(anchor).eval()
-        for p in self.controller.parameters():
-            p.requires_grad_(True)
+        self.controller = trainable_copy(anchor)
         # projected gradient descent: the first layer stays orthogonal to g's latent directions
         self.projection = LatentProjection(generator) if settings.project_latent else None
         if self.projection is not None:
@@ -154,11 +146,9 @@ class SupervisedSPVT(Resumable):
             generator, self.controller, task, target=settings.perf_target, anchor=anchor,
             weight=settings.lambda_perf, generator_rng=self.latent_rng,
         )  # fmt: skip
-        self.safety = SafetyLoss(
-            generator, self.controller, task, horizon=curriculum.k_at(0),
-            bounds=settings.bounds, image_eps=settings.image_eps,
-            weight=settings.lambda_safety, bound_options=bound_options,
-            skip_saturated=settings.skip_saturated, coupled=settings.coupled_step,
+        self.safety = SafetyLoss.from_settings(
+            generator, self.controller, task, settings, horizon=curriculum.k_at(0),
+            bound_options=bound_options,
         )  # fmt: skip
         self.perf_threshold = self._performance_threshold(adaptive, draw_states, anchor)
         self.data = adaptive.build(draw_states, self.data_rng, self.perf_threshold)

@@ -17,6 +17,7 @@ reports for the drone. Differences from the original: the performance term is SP
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from typing import Any
 
@@ -63,11 +64,10 @@ class VSRLTrainer(SupervisedSPVT):
         s = self.settings
         self.whole_task = whole_input_task(task)
         # over the whole input the box starts saturated: its gradient is the signal
-        self.safety = SafetyLoss(
+        self.safety = SafetyLoss.from_settings(
             WholeInputImage(task.image_shape), self.controller, self.whole_task,
-            horizon=self.curriculum.k_at(0), bounds=s.bounds, image_eps=0.0,
-            weight=s.lambda_safety, bound_options=kwargs.get("bound_options"),
-            skip_saturated=False, coupled=s.coupled_step,
+            dataclasses.replace(s, image_eps=0.0, skip_saturated=False),
+            horizon=self.curriculum.k_at(0), bound_options=kwargs.get("bound_options"),
         )  # fmt: skip
 
     def describe(self) -> str:
