@@ -153,7 +153,6 @@ class MiniCityScene(PathScene):
                 along=(1.0, 10.0),
                 across=(HALF + 0.3, HALF + 2.1),
                 p_show=0.4,
-                paint=(0,),
                 colours=TOY_COLOURS,
                 yaw_range=0.2,
             )
@@ -165,7 +164,6 @@ class MiniCityScene(PathScene):
                 along=(2.0, 8.0),
                 across=(-0.2, 0.2),
                 p_show=0.2,
-                paint=(0,),
                 colours=TOY_COLOURS,
                 yaw_range=0.1,
             )

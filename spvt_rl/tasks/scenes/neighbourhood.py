@@ -32,7 +32,7 @@ from spvt_rl.tasks.render import (
     uniform,
 )
 from spvt_rl.tasks.scenes.mjcf import Mjcf
-from spvt_rl.tasks.scenes.path import N_SURFACE, lerp, pick, sample_view
+from spvt_rl.tasks.scenes.path import N_SURFACE, lerp, paint_palette, pick, sample_view
 
 OBSTACLE = ((8.0, -2.5, 0.0), (10.0, 2.5, 6.0))  # (lower corner, upper corner) [m]
 HOUSE_COLOURS = [(0.9, 0.88, 0.8), (0.75, 0.6, 0.45), (0.6, 0.68, 0.75), (0.85, 0.75, 0.55)]
@@ -152,13 +152,12 @@ class PropArea:
     """Where a drone-world distractor may stand: x and y ranges (world metres)."""
 
     def __init__(self, prop, x: tuple[float, float], ys: list[tuple[float, float]], p_show: float,
-                 paint: tuple[int, ...] = (), colours=None) -> None:  # fmt: skip
+                 paint: tuple[int, ...] | None = None, colours=None) -> None:  # fmt: skip
         self.prop = prop
         self.x = x
         self.ys = np.array(ys, dtype=float)
         self.p_show = p_show
-        self.paint = prop.ids[list(paint)] if paint else np.zeros(0, dtype=np.int64)
-        self.colours = np.array(colours or [(1.0, 1.0, 1.0)], dtype=float)
+        self.paint, self.colours = paint_palette(prop, paint, colours)
 
     def plan(self, frames: Frames, u: np.ndarray) -> None:
         b = len(u)

@@ -66,12 +66,24 @@ def sample_view(scene: Any, n: int, generator: torch.Generator) -> tuple[dict[st
     return look, jitter
 
 
+def paint_palette(
+    prop: Prop, paint: tuple[int, ...] | None, colours: list[tuple[float, float, float]] | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The geom ids a distractor recolours per frame and its palette [n, 3]. `paint` indexes
+    the prop's geoms; None: its body (geom 0) where a palette is given, else nothing."""
+    if paint is None:
+        paint = (0,) if colours else ()
+    ids = prop.ids[list(paint)] if paint else np.zeros(0, dtype=np.int64)
+    return ids, np.array(colours or [(1.0, 1.0, 1.0)], dtype=float)
+
+
 class PropSlot:
     """A distractor slot: a `Prop` plus where it may appear relative to the camera.
 
     `along`: range of distances ahead of the camera [m]; `across`: one or several bands of world
     y [m] (one is chosen per frame); `p_show`: probability the slot is shown; `colours`: palette
-    for the parts listed in `paint` (indices into the prop's geoms); `z`: height of the prop's
+    for the parts listed in `paint` (indices into the prop's geoms; default: its body when a
+    palette is given); `z`: height of the prop's
     origin; `yaw_range`: +- yaw [rad].
     """
 
@@ -82,7 +94,7 @@ class PropSlot:
         along: tuple[float, float],
         across: tuple[float, float] | list[tuple[float, float]],
         p_show: float = 0.5,
-        paint: tuple[int, ...] = (),
+        paint: tuple[int, ...] | None = None,
         colours: list[tuple[float, float, float]] | None = None,
         z: float = 0.0,
         yaw_range: float = math.pi,
@@ -91,8 +103,7 @@ class PropSlot:
         self.along = along
         self.across = np.array(across if isinstance(across, list) else [across], dtype=float)
         self.p_show = p_show
-        self.paint = prop.ids[list(paint)] if paint else np.zeros(0, dtype=np.int64)
-        self.colours = np.array(colours or [(1.0, 1.0, 1.0)], dtype=float)
+        self.paint, self.colours = paint_palette(prop, paint, colours)
         self.z = z
         self.yaw_range = yaw_range
 

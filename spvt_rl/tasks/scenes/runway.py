@@ -161,7 +161,6 @@ class RunwayScene(PathScene):
                 along=(20, 400),
                 across=[(40, 140), (-140, -40)],
                 p_show=0.5,
-                paint=(0,),
                 colours=AIRCRAFT_COLOURS,
             )
             for k in range(2)
@@ -172,7 +171,6 @@ class RunwayScene(PathScene):
                 along=(10, 200),
                 across=[(28, 70), (-70, -28)],
                 p_show=0.4,
-                paint=(0,),
                 colours=VEHICLE_COLOURS,
             )
             for k in range(2)

@@ -16,6 +16,7 @@ pedestrians, road patches (oil, repairs, tree shadows) and bins / cones.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -237,7 +238,6 @@ class TownScene(PathScene):
                 along=(6, 80),
                 across=(right + 0.3, right + 1.1),
                 p_show=0.5 if spec.right_paved > 1.5 else 0.15,
-                paint=(0,),
                 colours=CAR_COLOURS,
                 yaw_range=0.05,
             )
@@ -249,7 +249,6 @@ class TownScene(PathScene):
                 along=(12, 120),
                 across=(HALF + 1.0, HALF + 2.4),
                 p_show=0.5,
-                paint=(0,),
                 colours=CAR_COLOURS,
                 yaw_range=0.03,
             )
@@ -260,7 +259,6 @@ class TownScene(PathScene):
                 along=(18, 70),
                 across=(-0.4, 0.4),
                 p_show=0.25,
-                paint=(0,),
                 colours=CAR_COLOURS,
                 yaw_range=0.03,
             )
@@ -271,32 +269,27 @@ class TownScene(PathScene):
         ]
         if spec.pavement == 0:
             walk = [(right - 3.0, right - 1.0), (left + 1.0, left + 3.0)]
-        slots += [
-            PropSlot(
-                self.prop(f"person{k}"),
-                along=(5, 60),
-                across=walk,
-                p_show=0.5,
-                paint=(0,),
-                colours=PEOPLE_COLOURS,
-                z=0.15 if spec.kerb else 0.0,
-            )
-            for k in range(2)
-        ]
+        kerb = 0.15 if spec.kerb else 0.0  # props on the pavement stand on the kerb
+
+        def on_pavement(name: str, p_show: float, **look: Any) -> list[PropSlot]:
+            return [
+                PropSlot(
+                    self.prop(f"{name}{k}"),
+                    along=(5, 60),
+                    across=walk,
+                    p_show=p_show,
+                    z=kerb,
+                    **look,
+                )
+                for k in range(2)
+            ]
+
+        slots += on_pavement("person", 0.5, colours=PEOPLE_COLOURS)
         slots += [
             PropSlot(self.prop(f"patch{k}"), along=(4, 60), across=(right, left), p_show=0.4)
             for k in range(2)
         ]
-        slots += [
-            PropSlot(
-                self.prop(f"bin{k}"),
-                along=(5, 60),
-                across=walk,
-                p_show=0.4,
-                z=0.15 if spec.kerb else 0.0,
-            )
-            for k in range(2)
-        ]
+        slots += on_pavement("bin", 0.4)
         return slots
 
     def plan_surface(self, frames: Frames, u: np.ndarray) -> None:
