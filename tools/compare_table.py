@@ -13,7 +13,7 @@ import argparse
 import csv
 from pathlib import Path
 
-from spvt_rl.reports.compare import COMPARE_CSV, comparison_rows, markdown_table
+from spvt_rl.reports.compare import COMPARE_CSV, comparison_rows, comparison_table
 
 
 def main() -> None:
@@ -31,7 +31,7 @@ def main() -> None:
     rows = comparison_rows(
         methods, curves, args.run / "evaluate" / "eval_summary.json", args.ks, failures, own
     )
-    print("\n".join(markdown_table([rows], args.ks)))
+    print("\n".join(comparison_table([rows], args.ks)))
 
 
 if __name__ == "__main__":

@@ -97,7 +97,7 @@ def _cell(values: Sequence[float], digits: int) -> str:
     return f"{np.mean(vals):.{digits}f} +- {np.std(vals, ddof=1):.{digits}f}"
 
 
-def markdown_table(
+def comparison_table(
     rows_per_seed: Sequence[Sequence[Mapping[str, Any]]], table_ks: Sequence[int]
 ) -> list[str]:
     """The table (one row per method; cells mean +- std when there are several seeds)."""
@@ -150,7 +150,7 @@ def write_comparison(
         "marked 'own generator' trained on, and is certified under, its own generator "
         f"(`verify_<method>/`); the others under the task's (`verify/`).",
         "",
-        *markdown_table([rows], table_ks),
+        *comparison_table([rows], table_ks),
         "",
         "![returns](evaluate/eval_returns.png)",
         "",
@@ -196,7 +196,7 @@ def aggregate_seeds(sweep_dir: Path, table_ks: Sequence[int], task: str) -> Path
         "Each cell: mean +- standard deviation over the runs "
         f"({', '.join(f.parent.name for f in files)}).",
         "",
-        *markdown_table(tables, table_ks),
+        *comparison_table(tables, table_ks),
         "",
     ]
     path = Path(sweep_dir) / COMPARE_MD

@@ -15,6 +15,7 @@ from typing import Any
 import torch
 
 from spvt_rl import atomic
+from spvt_rl.reports.tables import markdown_table
 from spvt_rl.tasks.base import Task
 from spvt_rl.verify.report import (
     SUMMARY_JSON,
@@ -55,6 +56,16 @@ class RunFacts:
 def _read_json(path: Path) -> dict[str, Any] | None:
     """A stage's JSON file, or None when the stage did not write it."""
     return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _section(lines: list[str], title: str, path: Path, missing: str) -> dict[str, Any] | None:
+    """Append the heading `title`; return the stage's JSON at `path`, or append `missing` (in
+    italics) and return None where the stage wrote none."""
+    lines += [f"## {title}", ""]
+    data = _read_json(path)
+    if data is None:
+        lines += [f"_{missing}_", ""]
+    return data
 
 
 def _image(lines: list[str], out_dir: Path, rel: str, alt: str) -> None:
@@ -108,11 +119,11 @@ def write_report(
         "",
     ]
 
-    lines += ["## Dataset", ""]
-    meta = _read_json(out_dir / "collect" / "dataset.json")
-    if meta is None:
-        lines += ["_The task ships its own generator; no dataset was collected._", ""]
-    else:
+    meta = _section(
+        lines, "Dataset", out_dir / "collect" / "dataset.json",
+        "The task ships its own generator; no dataset was collected.",
+    )  # fmt: skip
+    if meta is not None:
         lines += [
             f"{meta.get('n', '?')} images {tuple(meta.get('image_shape', ()))} from the "
             f"`{meta.get('source', '?')}` source (rows: states, columns: environment variation "
@@ -121,33 +132,32 @@ def write_report(
         ]
         _image(lines, out_dir, "collect/preview.png", "dataset preview")
 
-    lines += ["## Generator: real vs generated", ""]
-    metrics = _read_json(out_dir / "fit_generator" / "metrics.json")
-    if metrics is None:
-        lines += ["_The task ships its own generator (not retrained)._", ""]
-    else:
-        lines += [
-            "| held-out reconstruction MSE | best-of-k MSE | mean-image baseline MSE |",
-            "| --- | --- | --- |",
-            f"| {_fmt(metrics.get('recon_mse'), 5)} | {_fmt(metrics.get('best_of_k_mse'), 5)} "
-            f"| {_fmt(metrics.get('mean_image_mse'), 5)} |",
-            "",
-        ]
+    metrics = _section(
+        lines, "Generator: real vs generated", out_dir / "fit_generator" / "metrics.json",
+        "The task ships its own generator (not retrained).",
+    )  # fmt: skip
+    if metrics is not None:
+        keys = ("recon_mse", "best_of_k_mse", "mean_image_mse")
+        lines += markdown_table(
+            ("held-out reconstruction MSE", "best-of-k MSE", "mean-image baseline MSE"),
+            [[_fmt(metrics.get(k), 5) for k in keys]],
+        )
+        lines.append("")
         _image(lines, out_dir, "fit_generator/generated_vs_real.png", "real vs generated")
 
-    lines += ["## Assumption 1 (latent inversion of held-out real images)", ""]
-    a1 = _read_json(out_dir / "invert" / "assumption1.json")
-    if a1 is None:
-        lines += ["_Not run (no held-out real images for this task)._", ""]
-    else:
+    a1 = _section(
+        lines, "Assumption 1 (latent inversion of held-out real images)",
+        out_dir / "invert" / "assumption1.json", "Not run (no held-out real images for this task).",
+    )  # fmt: skip
+    if a1 is not None:
+        mse = [_fmt(a1.get(k), 5) for k in ("mse_mean", "mse_median", "mse_max")]
+        linf = [_fmt(a1.get(k)) for k in ("linf_q50", "linf_q95", "epsilon_linf")]
+        lines += markdown_table(
+            ("latent dim", "MSE mean", "MSE median", "MSE max", "L-inf q50", "L-inf q95",
+             "epsilon (L-inf max)"),
+            [[a1.get("latent_dim"), *mse, *linf]],
+        )  # fmt: skip
         lines += [
-            "| latent dim | MSE mean | MSE median | MSE max | L-inf q50 | L-inf q95 | "
-            "epsilon (L-inf max) |",
-            "| --- | --- | --- | --- | --- | --- | --- |",
-            f"| {a1.get('latent_dim')} | {_fmt(a1.get('mse_mean'), 5)} | "
-            f"{_fmt(a1.get('mse_median'), 5)} | {_fmt(a1.get('mse_max'), 5)} | "
-            f"{_fmt(a1.get('linf_q50'))} | {_fmt(a1.get('linf_q95'))} | "
-            f"{_fmt(a1.get('epsilon_linf'))} |",
             "",
             f"Verification used `verify.image_eps = {run.image_eps}` (`auto` reads the "
             "epsilon above).",
@@ -169,11 +179,14 @@ def write_report(
             f"SPVT training (`trainer={results.get('trainer')}`) took "
             f"{_fmt(results.get('train_seconds'), 1)} s.",
             "",
-            "| controller | imitation MSE on g |",
-            "| --- | --- |",
         ]
-        for name, row in results.get("controllers", {}).items():
-            lines.append(f"| {name} | {_fmt(row.get('imitation_mse'), 5)} |")
+        lines += markdown_table(
+            ("controller", "imitation MSE on g"),
+            [
+                (n, _fmt(r.get("imitation_mse"), 5))
+                for n, r in results.get("controllers", {}).items()
+            ],
+        )
         lines.append("")
 
     lines += [
@@ -187,14 +200,15 @@ def write_report(
             f"{ev_meta.get('episodes')} episodes of up to {ev_meta.get('steps')} steps from the "
             "same seeded initial states; undiscounted return.",
             "",
-            "| controller | mean return | std | min | safety violations |",
-            "| --- | --- | --- | --- | --- |",
         ]
-        for name, row in ev.items():
-            lines.append(
-                f"| {name} | {_fmt(row['mean_return'], 2)} | {_fmt(row['std_return'], 2)} | "
-                f"{_fmt(row['min_return'], 2)} | {row['violations']}/{row['episodes']} |"
-            )
+        lines += markdown_table(
+            ("controller", "mean return", "std", "min", "safety violations"),
+            [
+                [name, *(_fmt(row[k], 2) for k in ("mean_return", "std_return", "min_return")),
+                 f"{row['violations']}/{row['episodes']}"]
+                for name, row in ev.items()
+            ],
+        )  # fmt: skip
         lines.append("")
         _image(lines, out_dir, "evaluate/eval_returns.png", "returns box plot")
         _image(lines, out_dir, "evaluate/eval_trajectories.png", "example trajectories")
@@ -202,28 +216,32 @@ def write_report(
     lines += ["## Semi-probabilistic verification", ""]
     rows = _spv_rows(out_dir / "verify" / "spv_curve.csv")
     if rows:
-        lines += [
-            "| controller | K | verified fraction | Hoeffding LB | Clopper-Pearson LB | "
-            "falsified fraction (lower bound on the unsafe share) |",
-            "| --- | --- | --- | --- | --- | --- |",
-        ]
         shown = table_ks(max(row["k"] for row in rows))
-        for row in rows:
-            if row["k"] in shown:
-                lines.append(
-                    f"| {row['controller']} | {row['k']} | {_fmt(row['verified_fraction'])} | "
-                    f"{_fmt(row['hoeffding_lb'])} | {_fmt(row['clopper_pearson_lb'])} | "
-                    f"{_fmt(row['falsified_fraction'])} |"
-                )
+        fractions = (
+            "verified_fraction",
+            "hoeffding_lb",
+            "clopper_pearson_lb",
+            "falsified_fraction",
+        )
+        lines += markdown_table(
+            ("controller", "K", "verified fraction", "Hoeffding LB", "Clopper-Pearson LB",
+             "falsified fraction (lower bound on the unsafe share)"),
+            [[row["controller"], row["k"], *(_fmt(row[f]) for f in fractions)]
+             for row in rows if row["k"] in shown],
+        )  # fmt: skip
         lines.append("")
         lines += _spv_verdict_lines(out_dir / "verify")
         _image(lines, out_dir, "verify/spv_curve.png", "SPV curves")
 
-    lines += ["## Run time per stage", "", "| stage | seconds |", "| --- | --- |"]
-    for name in STAGES:
-        if name in seconds:
-            lines.append(f"| {name} | {seconds[name]:.1f} |")
-    lines += [f"| **total** | **{total:.1f}** |", ""]
+    lines += ["## Run time per stage", ""]
+    lines += markdown_table(
+        ("stage", "seconds"),
+        [
+            *((n, f"{seconds[n]:.1f}") for n in STAGES if n in seconds),
+            ("**total**", f"**{total:.1f}**"),
+        ],
+    )
+    lines.append("")
     lines += [
         "Stages reuse the cache under "
         f"`{run.home}`; a stage that found its artifact there took only the time to load it.",

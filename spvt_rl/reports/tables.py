@@ -1,4 +1,4 @@
-"""CSV tables of per-epoch and per-episode rows."""
+"""Tables: CSV files of per-epoch and per-episode rows, and Markdown tables for the reports."""
 
 from __future__ import annotations
 
@@ -30,3 +30,12 @@ def _write_dicts(path: Path, keys: list[str], rows: Iterable[Mapping[str, Any]])
         writer = csv.DictWriter(fh, fieldnames=keys)
         writer.writeheader()
         writer.writerows(rows)
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> list[str]:
+    """A Markdown table's lines: the header, its rule, then one line per row (cells as text)."""
+
+    def line(cells: Sequence[Any]) -> str:
+        return "| " + " | ".join(str(c) for c in cells) + " |"
+
+    return [line(header), line(["---"] * len(header)), *(line(r) for r in rows)]
