@@ -34,8 +34,8 @@ def test_plots_keep_the_callers_backend(svg_backend, tmp_path):
     paths = [
         plot_mse_vs_latent_dim(tmp_path / "mse.png", rows, "lane"),
         save_preview(
-            tmp_path / "g.png", gen, None, images, task.condition(states), task.latent_dim,
-            task.latent_bound, n_states=2, n_samples=2,
+            tmp_path / "g.png", gen, None, images, task.condition(states), task.latent_bound,
+            n_states=2, n_samples=2,
         ),
     ]  # fmt: skip
     save_image_grid(tmp_path / "grid.png", task, images, states, count=3, cols=2)

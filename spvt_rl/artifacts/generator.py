@@ -362,7 +362,6 @@ def _build_generator(
         encoder,
         x_ho,
         c_ho,
-        dim,
         float(task.latent_bound),
         n_states=int(cfg.gan.preview_states),
         n_samples=int(cfg.gan.preview_samples),

@@ -18,7 +18,6 @@ def save_preview(
     encoder: nn.Module | None,
     images: Tensor,
     conditions: Tensor,
-    latent_dim: int,
     latent_bound: float,
     *,
     n_states: int = 8,
@@ -26,7 +25,8 @@ def save_preview(
     seed: int = 0,
     title: str = "",
 ) -> Path:
-    """PNG grid: per held-out state, the real image, its encoder reconstruction, random samples."""
+    """PNG grid: per held-out state, the real image, its encoder reconstruction, random samples
+    (z uniform in [-latent_bound, latent_bound]^generator.latent_dim)."""
     generator.eval()
     rng = make_generator(seed)
     n = min(n_states, images.shape[0])
@@ -37,7 +37,8 @@ def save_preview(
         encoder.eval()
         columns.append(("g(s, E(o,s))", generator(encoder(real, cond), cond)))
     for j in range(n_samples):
-        z = ((torch.rand(n, latent_dim, generator=rng) * 2 - 1) * latent_bound).to(real)
+        z = torch.rand(n, int(generator.latent_dim), generator=rng) * 2 - 1
+        z = (z * latent_bound).to(real)
         columns.append((f"z{j + 1}", generator(z, cond)))
     _, h, w = real.shape[1:]
     cell = 1.1 if w <= 32 else 1.0
