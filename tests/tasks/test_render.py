@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from spvt_rl.tasks import make_task
+from spvt_rl.tasks.scenes.path import paint_palette
 from tests.tasks import scene_reference
 
 NAMES = ("taxi", "lane", "minicity", "drone")
@@ -214,3 +215,20 @@ def test_scene_appearance_comes_from_the_table() -> None:
     assert [t.name for t in assets.find_all("material")] == list(table["minicity"]["materials"])
     with pytest.raises(KeyError, match="no scene 'moon'"):
         Mjcf("probe").appearance("moon")
+
+
+def test_a_palette_paints_the_body_unless_told_otherwise(setups) -> None:
+    """A slot with colours and no `paint` recolours its prop's first geom (its body); a slot
+    without colours recolours nothing; an explicit `paint` is kept."""
+    _, camera = setups["lane"]
+    slots = camera.scenes[0].slots
+    painted = [s for s in slots if len(s.colours) > 1]
+    plain = [s for s in slots if len(s.colours) == 1]
+    assert painted and plain
+    for slot in painted:
+        assert slot.paint.tolist() == slot.prop.ids[:1].tolist()
+    for slot in plain:
+        assert slot.paint.size == 0
+    palette = [(0.1, 0.2, 0.3), (0.4, 0.5, 0.6)]
+    ids, colours = paint_palette(painted[0].prop, (1,), palette)
+    assert ids.tolist() == painted[0].prop.ids[1:2].tolist() and colours.shape == (2, 3)

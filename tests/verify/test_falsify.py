@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from spvt_rl.config import compose
 from spvt_rl.verify import spv
 from spvt_rl.verify.falsify import (
     FalsifySettings,
@@ -16,6 +17,7 @@ from spvt_rl.verify.falsify import (
     falsify,
     rollout,
 )
+from spvt_rl.workflows.verify import falsify_settings
 
 F64 = torch.float64
 
@@ -103,3 +105,15 @@ def test_safe_states_are_not_falsified(toy_task, steered_models):
     s0 = torch.tensor([[0.0, 0.0], [0.1, -math.radians(2)]], dtype=F64)
     res = falsify(gen, ctrl, toy_task, s0, 3, FalsifySettings(samples=8, pgd_steps=8))
     assert (res.first_unsafe < 0).all()
+
+
+def test_the_configured_search_becomes_settings_or_none():
+    cfg = compose(["task=lane", "preset=smoke", "verify.falsify.search_dtype=float64"])
+    settings = falsify_settings(cfg.verify.falsify)
+    assert settings.search_dtype == torch.float64
+    assert settings.samples == cfg.verify.falsify.samples
+    assert settings.chunk_size == cfg.verify.falsify.chunk_size
+    off = compose(["task=lane", "preset=smoke", "verify.falsify.enabled=false"])
+    assert falsify_settings(off.verify.falsify) is None
+    with pytest.raises(ValueError, match="dtype"):
+        falsify_settings(compose(["task=lane", "verify.falsify.search_dtype=half"]).verify.falsify)
