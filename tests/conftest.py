@@ -42,6 +42,16 @@ def spvt_log(caplog: pytest.LogCaptureFixture) -> pytest.LogCaptureFixture:
 
 
 @pytest.fixture
+def new_user(tmp_path, monkeypatch) -> Path:
+    """What a new user has: no SPVT_HOME and an empty home folder."""
+    home = tmp_path / "user"
+    home.mkdir()
+    monkeypatch.delenv("SPVT_HOME", raising=False)
+    monkeypatch.setenv("HOME", str(home))
+    return home
+
+
+@pytest.fixture
 def spvt_home(tmp_path, monkeypatch) -> Path:
     """A private stage cache for one test."""
     home = tmp_path / "spvt-home"

@@ -6,24 +6,12 @@ grammar cannot lex; values are therefore set on composed configs, never formatte
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 from hydra.core.override_parser.overrides_parser import OverridesParser
 
 from spvt_rl.artifacts.anchor import anchor_stage
 from spvt_rl.artifacts.generator import generator_stage
 from spvt_rl.config import compose, compose_with, override_arg, sibling_config
-
-
-@pytest.fixture
-def new_user(tmp_path, monkeypatch) -> Path:
-    """What a new user has: no SPVT_HOME and an empty home folder."""
-    home = tmp_path / "user"
-    home.mkdir()
-    monkeypatch.delenv("SPVT_HOME", raising=False)
-    monkeypatch.setenv("HOME", str(home))
-    return home
 
 
 def test_minicity_stages_resolve_for_a_new_user(new_user):

@@ -3,21 +3,36 @@
 from __future__ import annotations
 
 import csv
+import os
+import subprocess
+import sys
 
 import pytest
 
 from spvt_rl.config import compose
 from spvt_rl.pipeline import run
 from spvt_rl.reports.pipeline import REPORT_FILE, STAGES
+from tests.conftest import REPO_ROOT
 
 
 @pytest.mark.slow
-def test_smoke_pipeline_end_to_end(tmp_path, spvt_home):
-    out = tmp_path / "run"
+def test_smoke_pipeline_end_to_end(tmp_path, new_user):
+    """The README's first command at preset=smoke, as a new user runs it: no SPVT_HOME, an
+    empty home folder, from a fresh folder; the report lands where the README says."""
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    proc = subprocess.run(
+        [sys.executable, "-m", "spvt_rl.pipeline", "task=lane", "preset=smoke"], cwd=cwd,
+        env={**os.environ, "PYTHONPATH": str(REPO_ROOT)}, capture_output=True, text=True,
+        timeout=1800,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (out,) = (cwd / "outputs" / "pipeline" / "lane").iterdir()  # outputs/pipeline/lane/<date>
+    assert (new_user / ".cache" / "spvt-rl" / "lane").is_dir()  # the default stage cache
     cfg = compose(["task=lane", "preset=smoke"])
-    result = run(cfg, out)
-    assert set(result["seconds"]) == set(STAGES)
     report = (out / REPORT_FILE).read_text()
+    for stage in STAGES:
+        assert f"| {stage} |" in report, stage
     for section in (
         "## Dataset",
         "## Generator: real vs generated",
