@@ -27,7 +27,8 @@ from torch import Tensor, nn
 from spvt_rl.models.chain import unwrap
 from spvt_rl.models.closed_loop import perception_module
 from spvt_rl.tasks.base import Task
-from spvt_rl.verify.reach import SATURATION_TOL, next_box, normalise_method, step_inputs
+from spvt_rl.verify.dynamics_only import full_action_box
+from spvt_rl.verify.reach import next_box, normalise_method, saturated_rows, step_inputs
 
 
 class _BoundModule(TensorDictModuleBase):
@@ -169,7 +170,6 @@ class ReachBounds(_BoundModule):
         safe = task.box_is_safe(lo, hi)
         steps = torch.zeros(batch, dtype=torch.long, device=states.device)
         saturated = torch.zeros(batch, dtype=torch.bool, device=states.device)
-        full = torch.ones(batch, task.action_dim, dtype=states.dtype, device=states.device)
         for _ in range(self.horizon):
             live = (~saturated).nonzero(as_tuple=True)[0]
             if live.numel() == batch:
@@ -177,7 +177,7 @@ class ReachBounds(_BoundModule):
                 n_lo, n_hi = next_box(task, lo, hi, a_lo, a_hi, y_lo, y_hi)
             else:
                 # saturated samples take the whole action range and the plain interval step
-                a_lo, a_hi = -full, full
+                a_lo, a_hi = full_action_box(task, batch, lo)
                 n_lo, n_hi = task.step_bounds(lo, hi, a_lo, a_hi)
                 if live.numel():
                     l_lo, l_hi, y_lo, y_hi = self.action_box(lo[live], hi[live])
@@ -185,10 +185,7 @@ class ReachBounds(_BoundModule):
                     ln_lo, ln_hi = next_box(task, lo[live], hi[live], l_lo, l_hi, y_lo, y_hi)
                     n_lo, n_hi = n_lo.index_copy(0, live, ln_lo), n_hi.index_copy(0, live, ln_hi)
             if self.skip_saturated:
-                tol = SATURATION_TOL
-                saturated = saturated | (
-                    (a_lo.detach() <= -1 + tol) & (a_hi.detach() >= 1 - tol)
-                ).all(dim=1)
+                saturated = saturated | saturated_rows(task, a_lo.detach(), a_hi.detach())
             lo, hi = n_lo, n_hi
             safe = safe & task.box_is_safe(lo, hi).detach()
             steps = steps + safe.long()

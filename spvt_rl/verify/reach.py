@@ -434,13 +434,19 @@ def _stop_decided(task, lo, hi, rows, remaining, split, steps, active, K) -> Non
     active[decided] = False
 
 
+def saturated_rows(task: Task, a_lo: Tensor, a_hi: Tensor) -> Tensor:
+    """Bool [B]: action boxes that cover the whole output range (`task.output_range`, up to
+    `SATURATION_TOL`) in every dimension: the controller constrains nothing there."""
+    low, high = task.output_range
+    tol = SATURATION_TOL * max(1.0, abs(float(low)), abs(float(high)))
+    return ((a_lo <= float(low) + tol) & (a_hi >= float(high) - tol)).all(dim=1)
+
+
 def _stop_saturated(task, rows, a_lo, a_hi, n_lo, n_hi, k, K, steps, active) -> None:
     """Rows (safe after step k + 1, action boxes [R, a], next boxes [R, n]) whose action box
     is the whole output range: count k + 1 plus the dynamics-only steps from the next box,
     stop bounding them (in place)."""
-    low, high = task.output_range
-    tol = SATURATION_TOL * max(1.0, abs(float(low)), abs(float(high)))
-    full = ((a_lo <= float(low) + tol) & (a_hi >= float(high) - tol)).all(dim=1)
+    full = saturated_rows(task, a_lo, a_hi)
     if not bool(full.any()):
         return
     sel = full.nonzero(as_tuple=True)[0]

@@ -204,7 +204,7 @@ class NeighbourhoodScene(Scene):
         side = [(-40.0, -17.0), (8.0, 12.0)]
         street = [(-15.5, -14.5), (-11.5, -10.5)]
         self.areas = [
-            PropArea(self.prop(f"car{k}"), (-20.0, 60.0), street, 0.6, (0,), CAR_COLOURS)
+            PropArea(self.prop(f"car{k}"), (-20.0, 60.0), street, 0.6, colours=CAR_COLOURS)
             for k in range(3)
         ]
         self.areas += [PropArea(self.prop(f"bin{k}"), (-10.0, 40.0), [(-9.5, -9.0), (7.9, 8.5)],

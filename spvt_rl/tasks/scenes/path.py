@@ -83,8 +83,7 @@ class PropSlot:
     `along`: range of distances ahead of the camera [m]; `across`: one or several bands of world
     y [m] (one is chosen per frame); `p_show`: probability the slot is shown; `colours`: palette
     for the parts listed in `paint` (indices into the prop's geoms; default: its body when a
-    palette is given); `z`: height of the prop's
-    origin; `yaw_range`: +- yaw [rad].
+    palette is given); `z`: height of the prop's origin; `yaw_range`: +- yaw [rad].
     """
 
     def __init__(
