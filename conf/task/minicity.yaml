@@ -3,10 +3,10 @@
 name: minicity
 data_n: 400               # the paper's hand-labelled set
 generator_finetune_from: lane   # as in the paper: fine-tune the lane generator on these images
-compare_table_ks: [10, 20, 25, 30]   # compare's table: the dynamics alone keep 98% safe to K = 20
+compare_table_ks: [5, 10, 12, 15]   # compare's table: the dynamics alone keep 67% safe to K = 10, none at 15
 params:
-  speed: 0.5              # 1:10 of the lane car [m/s]
-  wheelbase: 0.25         # [m]
+  speed: 5.0              # the 1:10 car's 0.5 m/s in the states' full-scale units [m/s]
+  wheelbase: 2.5          # its 0.25 m, likewise [m]
   dt: 0.05                # [s]
   max_steer: 0.4          # F1Tenth steering limit [rad]
   d_range: [-0.8, 0.8]    # [m]

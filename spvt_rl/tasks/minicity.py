@@ -2,11 +2,13 @@
 
 State (d [m], psi [rad]) with the lane task's ranges (d in [-0.8, 0.8] m, psi in [-0.15, 0.15]
 rad, safe while |d| < 1.0 m), so generators and anchors can be fine-tuned from the lane task as
-in the paper; the mat's lanes are therefore 2.4 m wide (wide for a 1:10 car: a stand-in choice).
-Car at 1:10 of the lane car: 0.5 m/s, wheelbase 0.25 m, dt 0.05 s, steering +-0.4 rad (F1Tenth).
-Expert: phi = -(0.8 d + 0.8 psi) [rad], clipped (closed loop s^2 + 1.6 s + 0.8 before
-saturation), which keeps the car in its lane from the whole initial range (tested). Default data
-set: 400 images (the paper's hand-labelled set). Camera: `scenes.minicity`, 8x16 gray.
+in the paper. Those ranges are full-scale metres (the mat's lanes are 2.4 m wide), so the
+vehicle is stated in the same units: geometric scaling keeps dt and the angles, and the 1:10
+car (0.5 m/s, wheelbase 0.25 m) on a 1:10 mat moves like a 5 m/s car with a 2.5 m wheelbase on
+this one. dt 0.05 s, steering +-0.4 rad (F1Tenth).
+Expert: phi = -(0.8 d + 0.8 psi) [rad], clipped, which keeps the car in its lane from the whole
+initial range (tested). Default data set: 400 images (the paper's hand-labelled set). Camera:
+`scenes.minicity`, 8x16 gray.
 
 `condition_pad` appends that many zero dims to the generator condition, e.g. 4 to match a lane
 generator's (d, psi, town one-hot) input for fine-tuning.
@@ -27,7 +29,7 @@ class MiniCityTask(PathFollowingTask):
     name = "minicity"
 
     # speed, wheelbase, dt, max_steer, d_range, psi_range, beta, expert_gains
-    defaults = PathParams(0.5, 0.25, 0.05, 0.4, (-0.8, 0.8), (-0.15, 0.15), 1.0, (0.8, 0.8))
+    defaults = PathParams(5.0, 2.5, 0.05, 0.4, (-0.8, 0.8), (-0.15, 0.15), 1.0, (0.8, 0.8))
 
     def __init__(self, condition_pad: int = 0, **kwargs: Any) -> None:
         super().__init__(**kwargs)

@@ -15,8 +15,8 @@ from spvt_rl.verify.command import run
 RESULTS = Path(__file__).resolve().parents[2] / "results"
 
 # task, verify.n, verify.k_max: where the shipped pair differs (lane K = 10, taxi K = 50 to 70,
-# minicity K = 25 to 30)
-CASES = [("lane", 40, 12), ("taxi", 24, 60), ("minicity", 60, 30)]
+# minicity K = 8 to 15)
+CASES = [("lane", 40, 12), ("taxi", 24, 60), ("minicity", 60, 14)]
 
 
 @pytest.mark.parametrize(("task", "n", "k_max"), CASES, ids=[c[0] for c in CASES])
