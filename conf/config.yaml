@@ -147,7 +147,8 @@ gan:
   adv_weight: 1.0          # adversarial weight (paper: 1.0)
   ortho_weight: 1.0e-4     # orthogonal regularisation of the generator (paper: 1e-4)
   latent_reg_weight: 1.0   # |E(g(s, z), s) - z| keeps g using z (0 disables)
-  latent_range_weight: 0.0 # generator=additive: x the mean pixel range of W z over the latent box
+  latent_range_weight: ${oc.select:generator.gan.latent_range_weight,0.0}   # generator=additive: x the
+                           # mean pixel range of W z over the latent box (minicity: 1)
                            # (a verifier carries that range through the controller; 0: off)
   prior_weight: 5.0        # sliced-Wasserstein match of the codes E(o, s) to U(latent box)
   prior_projections: 16

@@ -33,9 +33,10 @@ def cache_home(home: str | os.PathLike) -> Path:
 
 #: task keys that set how other sections run, not what the task is: they key no stage through
 #: the task (each stage sees its own resolved setting): the bound cap (`loss.bound_options`), the
-#: preset sizes (`quick`), the anchor recipe (`anchor`, read by `pretrain`) and the comparison's
-#: table horizons (`compare_table_ks`)
-NOT_TASK_KEYS = ("crown_max_neurons", "quick", "anchor", "compare_table_ks")
+#: preset sizes (`quick`), the anchor and cGAN recipes (`anchor`, `gan`, read by `pretrain` and
+#: `gan` through the additive generator's config) and the comparison's table horizons
+#: (`compare_table_ks`)
+NOT_TASK_KEYS = ("crown_max_neurons", "quick", "anchor", "gan", "compare_table_ks")
 
 
 def task_key(task_cfg: Any) -> dict[str, Any]:

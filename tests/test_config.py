@@ -27,6 +27,34 @@ def test_minicity_stages_resolve_for_a_new_user(new_user):
     assert list(new_user.iterdir()) == []  # keys only: nothing built, nothing written
 
 
+@pytest.mark.parametrize(
+    ("overrides", "weights"),
+    [
+        (["task=minicity"], (1.0, 2.0)),  # minicity's own recipe (conf/task/minicity.yaml)
+        (["task=lane"], (0.0, 0.03)),  # the additive generator's defaults
+        (["task=minicity", "generator=mlp"], (0.0, 0.0)),  # the cGAN has no such terms
+        (["task=minicity", "generator=diffusion"], (0.0, 0.0)),
+        (["task=minicity", "gan.latent_range_weight=0", "pretrain.latent_width_weight=0"], (0, 0)),
+    ],
+)
+def test_a_task_sets_the_additive_generators_recipe(overrides, weights):
+    """(gan.latent_range_weight, pretrain.latent_width_weight) as the stages read them."""
+    cfg = compose(overrides)
+    assert (cfg.gan.latent_range_weight, cfg.pretrain.latent_width_weight) == weights
+
+
+def test_a_task_recipe_keys_the_stages_as_its_overrides_do(tmp_path):
+    """The recipe in minicity's task config and the same values given as overrides key the
+    same generator and anchor (the cache is shared); switching it off gives other stages."""
+    base = ["task=minicity", f"home={tmp_path}"]
+    default = compose(base)
+    spelled = compose([*base, "gan.latent_range_weight=1", "pretrain.latent_width_weight=2"])
+    off = compose([*base, "gan.latent_range_weight=0", "pretrain.latent_width_weight=0"])
+    for stage in (generator_stage, anchor_stage):
+        assert stage(default).key == stage(spelled).key
+        assert stage(default).key != stage(off).key
+
+
 def test_sibling_config_carries_values_hydra_cannot_lex(new_user):
     cfg = compose(["task=minicity", "preset=smoke", "seed=3", "device=cpu"])
     odd = "~/my cache/it's=here,[1]"

@@ -11,6 +11,10 @@ anchor:                    # the anchor recipe that goes with this generator (no
   # anchor's certificate depends on it (lane: +0.57 above the dynamics-only line; 0: vacuous);
   # a task may set its own (taxi: 0.1)
   latent_width_weight: ${oc.select:task.anchor.latent_width_weight,0.03}
+gan:                       # the cGAN loss recipe that goes with this generator (read by gan.*;
+  # gan.latent_range_weight: + this x the mean pixel range of W z over the latent box; a task
+  # may set its own (minicity: 1)
+  latent_range_weight: ${oc.select:task.gan.latent_range_weight,0.0}
 quick:                     # preset=quick sizes for this generator
   epochs: 12
   invert_images: 500

@@ -178,7 +178,7 @@ def _source_config(cfg: DictConfig) -> DictConfig | None:
 
 
 #: generator config entries that configure other stages, not the generator's own training
-_NOT_GENERATOR_KEYS = ("quick", "anchor")
+_NOT_GENERATOR_KEYS = ("quick", "anchor", "gan")
 
 
 def generator_stage(cfg: DictConfig, latent_dim: int | None = None) -> Stage:
@@ -195,7 +195,8 @@ def generator_stage(cfg: DictConfig, latent_dim: int | None = None) -> Stage:
         "generator",
         dataset_key(cfg),
         task_key(cfg.task),
-        # not the preset sizes (`quick`) or the anchor recipe that goes with it (`anchor`)
+        # not the preset sizes (`quick`) or the recipes that go with it (`anchor`, `gan`: gan.*
+        # holds the values they give)
         {k: v for k, v in to_container(cfg.generator).items() if k not in _NOT_GENERATOR_KEYS},
         gan,
         resolve_latent_dim(cfg, task, latent_dim),
