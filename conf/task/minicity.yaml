@@ -8,8 +8,8 @@ anchor:                   # the anchor recipe (read by generator=additive's `anc
 gan:                      # the cGAN recipe (read by generator=additive's `gan`)
   latent_range_weight: 1.0   # the bound-width term; without it and the anchor weight the
                              # imitation anchor is vacuous (results/minicity/default_cgan)
-quick:                    # preset=quick: verify to K = 15, where no state stays in the lane
-  verify_k_max: 15        # under any steering
+quick:                    # preset=quick: verify to K = 15, where the dynamics-only fraction
+  verify_k_max: 15        # (every steering sequence safe) reaches 0
 compare_table_ks: [5, 10, 12, 15]   # compare's table: the dynamics alone keep 67% safe to K = 10, none at 15
 params:
   speed: 5.0              # the 1:10 car's 0.5 m/s in the states' full-scale units [m/s]
