@@ -20,6 +20,8 @@ With `split_widths`, a sample's reachable set is a union of pieces carried from 
 steps 1-3 run on each piece, step 4 asks every next piece to be safe, and the next pieces are
 put back on a grid of at most `max_pieces` cells (`spvt_rl.verify.split`). Tighter, at the
 price of one bound pass per piece; the per-step boxes reported are the hulls of the pieces.
+With `stop_when_decided` too, pieces whose dynamics-only reach is safe to step K leave the grid
+and are stepped under any action (no bound pass); they stay in the union.
 
 A sample whose box is found unsafe stops being propagated: its later boxes are *frozen* at the
 last computed box (the unsafe one), and `propagated[t, i]` says whether box t of sample i was
@@ -45,7 +47,12 @@ from torch import Tensor, nn
 from spvt_rl.bounds import InputRows, compute_bounds
 from spvt_rl.models.closed_loop import perception_module
 from spvt_rl.tasks.base import Task
-from spvt_rl.verify.dynamics_only import dynamics_only_reach, safe_rows
+from spvt_rl.verify.dynamics_only import (
+    dynamics_only_reach,
+    dynamics_only_step,
+    full_action_box,
+    safe_rows,
+)
 from spvt_rl.verify.fusion import bound_composition
 from spvt_rl.verify.split import (
     DEFAULT_MAX_PIECES,
@@ -394,7 +401,10 @@ def reach(
     (any action, `spvt_rl.verify.dynamics_only`) stays safe up to step K, from the initial box
     or a later one, the state is safe for K steps under every controller: it counts K and is
     bounded no further (sound; its boxes after that step are not computed, `propagated` is
-    False there). `stop_when_saturated`: once a state's action box is the whole output range
+    False there); with `split_widths` the same test runs on each piece: a piece the dynamics
+    alone keep safe to step K is stepped from then on by the interval step under any action
+    instead of bounded (its sample's action box is then the whole range), so the grid's cells
+    go to the pieces that still need the controller. `stop_when_saturated`: once a state's action box is the whole output range
     in every dimension, the controller constrains nothing at that step; its remaining steps
     are counted by the dynamics-only reach from its next box, and it is bounded no further.
     Sound, and in exact arithmetic never more steps than the full reach (whose later action
@@ -432,6 +442,54 @@ def _stop_decided(task, lo, hi, rows, remaining, split, steps, active, K) -> Non
     decided = rows[rest.verified_steps >= remaining]
     steps[decided] = K
     active[decided] = False
+
+
+def _decide_pieces(task, pieces, pool, remaining, steps, active, K) -> tuple:
+    """With splitting and `stop_when_decided`: move the pieces (lo, hi, owner) whose
+    dynamics-only reach stays safe for the `remaining` steps into the `pool` (they need no
+    bound pass again); a sample left with no other piece is safe to step K under every
+    controller: it counts K and is bounded no further (in place). Returns (pieces, pool)."""
+    lo, hi, owner = pieces
+    if owner.numel() == 0:
+        return pieces, pool
+    done = dynamics_only_reach(task, lo, hi, remaining).verified_steps >= remaining
+    if not bool(done.any()):
+        return pieces, pool
+    moved = tuple(t[done] for t in pieces)
+    pool = moved if pool is None else tuple(torch.cat([a, b]) for a, b in zip(pool, moved))
+    rest = tuple(t[~done] for t in pieces)
+    left = torch.zeros_like(active)
+    left[rest[2]] = True
+    gone = torch.unique(owner[done])
+    gone = gone[~left[gone]]
+    steps[gone] = K
+    active[gone] = False
+    return rest, pool
+
+
+def _step_pool(task, pool, active, step: tuple) -> tuple:
+    """One step of the pooled pieces of the active samples by the interval step under any
+    action (`dynamics_only_step`, the step their decision used, so they stay safe), folded
+    into the step's per-sample results `step` = (a_lo, a_hi, n_lo, n_hi, ok) ([B, ...]): next
+    boxes take the pooled pieces' hull too, and a sample with pooled pieces gets the whole
+    action range as its action box (its pooled states may take any action). Returns the
+    stepped pool and the folded results."""
+    live = active[pool[2]]
+    p_lo, p_hi, owner = (t[live] for t in pool)
+    if owner.numel() == 0:
+        return (p_lo, p_hi, owner), step
+    a_lo, a_hi, n_lo, n_hi, ok = step
+    batch = a_lo.shape[0]
+    q_lo, q_hi = dynamics_only_step(task, p_lo, p_hi)
+    h_lo, h_hi = merge_pieces(q_lo, q_hi, owner, batch)
+    has = torch.zeros(batch, dtype=torch.bool, device=owner.device)
+    has[owner] = True
+    f_lo, f_hi = full_action_box(task, batch, a_lo)
+    a_lo = torch.where(has[:, None], torch.minimum(a_lo, f_lo), a_lo)
+    a_hi = torch.where(has[:, None], torch.maximum(a_hi, f_hi), a_hi)
+    ok = ok & all_pieces_safe(safe_rows(task, q_lo, q_hi), owner, batch)
+    folded = (a_lo, a_hi, torch.minimum(n_lo, h_lo), torch.maximum(n_hi, h_hi), ok)
+    return (q_lo, q_hi, owner), folded
 
 
 def saturated_rows(task: Task, a_lo: Tensor, a_hi: Tensor) -> Tensor:
@@ -483,6 +541,7 @@ def _reach(
         _stop_decided(task, lo, hi, active.nonzero(as_tuple=True)[0], K, split, steps, active, K)
     widths, max_pieces = split
     pieces = None  # with splitting: the active samples' pieces (lo, hi, owner = sample index)
+    pool = None  # ... and with stop_when_decided those the dynamics alone keep safe to step K
     if widths is not None:
         rows = active.nonzero(as_tuple=True)[0]
         p_lo, p_hi, local = split_boxes(lo[rows], hi[rows], widths, max_pieces)
@@ -507,10 +566,16 @@ def _reach(
             live = active[pieces[2]]
             pieces = tuple(t[live] for t in pieces)
             a_lo, a_hi, n_lo, n_hi, ok, stepped = _split_step(bound_step, task, pieces, batch)
+            union = stepped
+            if pool is not None:
+                pool, (a_lo, a_hi, n_lo, n_hi, ok) = _step_pool(
+                    task, pool, active, (a_lo, a_hi, n_lo, n_hi, ok)
+                )
+                union = tuple(torch.cat([a, b]) for a, b in zip(stepped, pool))
             a_lo, a_hi, n_lo, n_hi, ok = (
                 t.index_select(0, idx) for t in (a_lo, a_hi, n_lo, n_hi, ok)
             )
-            piece_log.append(stepped)
+            piece_log.append(union)
         lo, hi = lo.index_copy(0, idx, n_lo), hi.index_copy(0, idx, n_hi)
         a_los.append(a_nan.index_copy(0, idx, a_lo))
         a_his.append(a_nan.index_copy(0, idx, a_hi))
@@ -531,7 +596,10 @@ def _reach(
             _stop_decided(task, lo, hi, idx[ok], K - k - 1, split, steps, active, K)
         if pieces is not None and k + 1 < K:
             keep = active[stepped[2]]
-            pieces = regrid(*(t[keep] for t in stepped), widths, max_pieces)
+            pieces = tuple(t[keep] for t in stepped)
+            if stop_when_decided:
+                pieces, pool = _decide_pieces(task, pieces, pool, K - k - 1, steps, active, K)
+            pieces = regrid(*pieces, widths, max_pieces)
         if on_step is not None:
             on_step(k)
     empty = lo.new_empty(0, batch, a_dim)

@@ -323,7 +323,7 @@ def run_spv(
             "states the dynamics decide": (
                 f"{decided_at_start} of {len(dyn_steps)} verified for all K = {K} steps under "
                 "any action: count K, no controller reach (and states whose box the dynamics "
-                "alone keep safe to step K are bounded no further)"
+                "alone keep safe to step K are bounded no further; with splitting, pieces too)"
                 if skip_decided
                 else "not skipped (every state's controller reach is bounded)"
             ),

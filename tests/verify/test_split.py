@@ -134,9 +134,11 @@ def test_sampled_closed_loops_stay_inside_split_boxes(task, method, models, coup
     _assert_inside_pieces(res, states)
 
 
-def _assert_inside_pieces(res, states, tol=1e-12):
-    """Every sampled state lies in one of its sample's pieces at every computed step."""
-    assert res.pieces is not None and len(res.pieces) == res.horizon + 1
+def _assert_inside_pieces(res, states, tol=1e-12, every_step=True):
+    """Every sampled state lies in one of its sample's pieces at every computed step
+    (`every_step=False`: the early stops may end the log once no sample is bounded)."""
+    assert res.pieces is not None
+    assert len(res.pieces) == res.horizon + 1 if every_step else len(res.pieces) >= 2
     m, batch = states.shape[1], states.shape[2]
     for t, pieces in enumerate(res.pieces):
         computed = torch.unique(pieces[2])
@@ -236,3 +238,30 @@ def test_split_reach_when_the_dynamics_decide_every_state_first(toy_task, toy_mo
     assert not bool(res.propagated[1:].any())
     lo, hi, owner = split_boxes(s[:0], s[:0], torch.tensor([0.05, 0.004], dtype=F64), 8)
     assert lo.shape == hi.shape == (0, 2) and owner.numel() == 0
+
+
+def test_split_reach_pools_the_pieces_the_dynamics_decide(task):
+    """With splitting and `stop_when_decided`, a piece whose dynamics-only reach stays safe to
+    step K is stepped by the interval step from then on instead of bounded (its sample's
+    action box is then the whole range): every sampled closed loop stays inside the union of
+    the pieces, no verified state is falsified, and a state the full split reach verifies to
+    K still counts K."""
+    gen, ctrl = corrective_models()
+    lo, hi = _initial_boxes(task, 32, seed=25, radius=[0.02, 0.005])
+    lo[:8, 0] = lo[:8, 0].sign() * 0.7  # some near the lane edge
+    hi[:8, 0] = lo[:8, 0] + 0.02
+    K = 16
+    opts = {"split_widths": [0.01, 0.002], "max_pieces": 12}
+    full = reach(gen, ctrl, task, lo, hi, K, "crown", **opts)
+    fast = reach(gen, ctrl, task, lo, hi, K, "crown", stop_when_decided=True, **opts)
+    both = full.propagated[1:] & fast.propagated[1:]
+    whole = (fast.action_lower <= -1) & (fast.action_upper >= 1)
+    narrower = (full.action_upper - full.action_lower) < 2 - 1e-6
+    assert (both & (whole & narrower).all(dim=2)).any(), "no piece was pooled"
+    states, outputs = _sample_trajectories(gen, ctrl, task, lo, hi, K, m=64, seed=26)
+    _assert_inside(fast, states, outputs)
+    _assert_inside_pieces(fast, states, every_step=False)
+    fal = falsify(gen, ctrl, task, lo, K, FalsifySettings(samples=8, pgd_steps=8), seed=27)
+    check_disjoint(fast.verified_steps, fal.first_unsafe)
+    assert (fast.verified_steps[full.verified_steps == K] == K).all()
+    assert (fast.verified_steps >= 0).all()
