@@ -404,9 +404,10 @@ def reach(
     False there); with `split_widths` the same test runs on each piece: a piece the dynamics
     alone keep safe to step K is stepped from then on by the interval step under any action
     instead of bounded (its sample's action box is then the whole range), so the grid's cells
-    go to the pieces that still need the controller. `stop_when_saturated`: once a state's action box is the whole output range
-    in every dimension, the controller constrains nothing at that step; its remaining steps
-    are counted by the dynamics-only reach from its next box, and it is bounded no further.
+    go to the pieces that still need the controller. `stop_when_saturated`: once a state's
+    action box is the whole output range in every dimension, the controller constrains
+    nothing at that step; its remaining steps are counted by the dynamics-only reach from its
+    next box, and it is bounded no further.
     Sound, and in exact arithmetic never more steps than the full reach (whose later action
     boxes lie inside the range and whose steps are at least as tight as the interval step), at
     the cost of the rare state whose later bound passes would narrow again; in floating point
