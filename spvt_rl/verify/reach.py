@@ -84,6 +84,9 @@ class ReachResult:
     #: with splitting, per step t = 0..K the pieces (lo [P, n], hi [P, n], sample index [P])
     #: whose union holds the reachable set (the boxes above are their hulls); None otherwise
     pieces: list[tuple[Tensor, Tensor, Tensor]] | None = None
+    #: [K] long: the boxes (with splitting, the pieces) that a bound pass bounded at each
+    #: step: the reach's cost in a unit that does not depend on the machine or its load
+    boxes_bounded: Tensor | None = None
 
     @property
     def horizon(self) -> int:
@@ -529,6 +532,7 @@ def _reach(
     a_nan = torch.full((batch, a_dim), float("nan"), dtype=lo.dtype, device=device)
     a_los, a_his = [], []
     piece_log: list[tuple[Tensor, Tensor, Tensor]] = []
+    bounded = torch.zeros(K, dtype=torch.long)
     # one composition for all steps: its bound graph is traced once (a fused module fits its
     # pixel offsets to each step's boxes in place)
     module = perception_module(generator, controller, task.latent_bound) if image_eps == 0 else None
@@ -563,9 +567,11 @@ def _reach(
             sub_lo, sub_hi = lo.index_select(0, idx), hi.index_select(0, idx)
             a_lo, a_hi, n_lo, n_hi = bound_step(sub_lo, sub_hi)
             ok = safe_rows(task, n_lo, n_hi)
+            bounded[k] = idx.numel()
         else:
             live = active[pieces[2]]
             pieces = tuple(t[live] for t in pieces)
+            bounded[k] = pieces[2].numel()
             a_lo, a_hi, n_lo, n_hi, ok, stepped = _split_step(bound_step, task, pieces, batch)
             union = stepped
             if pool is not None:
@@ -612,4 +618,5 @@ def _reach(
         propagated=torch.stack(masks),
         verified_steps=steps,
         pieces=piece_log or None,
+        boxes_bounded=bounded,
     )

@@ -58,6 +58,9 @@ class ControllerSPV:
     seconds: dict[str, float] = field(default_factory=dict)
     dynamics_only_steps: np.ndarray | None = None  # None: not computed
     widths: ActionWidths | None = None
+    #: boxes (or pieces) the reach's bound passes bounded: its cost, whatever the machine's
+    #: load (None: not counted)
+    boxes_bounded: int | None = None
 
     def curve(self, k_max: int, delta: float) -> dict[str, np.ndarray]:
         table = stats.spv_table(self.verified_steps, k_max, delta)
@@ -172,6 +175,8 @@ def write_summary(
     lines += ["", "## Timings (seconds: wall clock, and CPU time of this process)", ""]
     for name, r in results.items():
         parts = ", ".join(f"{k} {v:.1f}" for k, v in r.seconds.items())
+        if r.boxes_bounded is not None:
+            parts += f"; boxes bounded by the reach: {r.boxes_bounded}"
         lines.append(f"- {name}: {parts}")
     lines += [
         "",
@@ -229,6 +234,8 @@ def spv_summary(results: Mapping[str, ControllerSPV], k_max: int, delta: float) 
             entry["verdict"] = verdict.describe()
         if r.widths is not None:
             entry["action_width"] = r.widths.summary()
+        if r.boxes_bounded is not None:
+            entry["boxes_bounded"] = int(r.boxes_bounded)
         controllers[name] = entry
     return {
         "n": len(first.verified_steps),

@@ -122,12 +122,13 @@ def reach_counts(
     coupled: bool = True,
     reach_options: Mapping[str, Any] | None = None,
     pool: ProcessPoolExecutor | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """`verify_controller`'s counts [N] and the width of each state's step-0 action box [N]
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """`verify_controller`'s counts [N], the width of each state's step-0 action box [N]
     (max over action dimensions; NaN where the reach bounded no step 0: an unsafe initial
-    box, or a state the dynamics decided first). That box is the bound method's action box
-    at the point state, the one the certificate starts from, so `action_widths` reuses it
-    instead of bounding every state again."""
+    box, or a state the dynamics decided first) and the number of boxes (or pieces) the
+    bound passes bounded in all (`ReachResult.boxes_bounded`). The step-0 box is the bound
+    method's action box at the point state, the one the certificate starts from, so
+    `action_widths` reuses it instead of bounding every state again."""
     chunks = _chunks(states.shape[0], chunk_size)
     options = {**dict(reach_options or {}), **dict(bound_options or {})}
     job = (generator, controller, task, K, method, image_eps, coupled, options)
@@ -140,13 +141,15 @@ def reach_counts(
             for i, sl in enumerate(chunks):
                 bar.set_postfix(chunk=f"{i + 1}/{len(chunks)}")
                 parts.append(_reach_chunk(job, states[sl], on_step=lambda _k: bar.update(1)))
-    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+    steps, widths = (np.concatenate([p[j] for p in parts]) for j in (0, 1))
+    return steps, widths, sum(p[2] for p in parts)
 
 
 def _reach_chunk(
     job: tuple, s: Tensor, on_step: Callable[[int], None] | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """One chunk's verified-step counts and step-0 action widths (here or in a pool process)."""
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """One chunk's verified-step counts, step-0 action widths and boxes bounded (here or in
+    a pool process)."""
     generator, controller, task, K, method, image_eps, coupled, options = job
     result = reach(
         generator, controller, task, s, s, K, method, image_eps, coupled=coupled,
@@ -157,7 +160,8 @@ def _reach_chunk(
         width = torch.where(result.propagated[1], width, float("nan"))
     else:
         width = torch.full_like(s[:, 0], float("nan"))
-    return result.verified_steps.cpu().numpy(), width.cpu().numpy()
+    bounded = int(result.boxes_bounded.sum())
+    return result.verified_steps.cpu().numpy(), width.cpu().numpy(), bounded
 
 
 def _in_pool(
@@ -281,7 +285,7 @@ def run_spv(
         for name, controller in controllers.items():
             ctrl = _prepare(controller, dtype, device)
             t0, c0 = time.perf_counter(), time.process_time()
-            steps, first_widths = reach_counts(
+            steps, first_widths, n_bounded = reach_counts(
                 gen, ctrl, task, states, K, method, image_eps=image_eps, chunk_size=chunk_size,
                 bound_options=bound_options, progress=progress, desc=f"reach {name}",
                 coupled=coupled, pool=pool,
@@ -308,7 +312,9 @@ def run_spv(
                 if pool is None:
                     seconds["falsify CPU"] = time.process_time() - c1
                 errors += _soundness_errors(name, steps, dyn_steps, first_unsafe)
-            results[name] = ControllerSPV(steps, first_unsafe, seconds, dyn_steps, widths)
+            results[name] = ControllerSPV(
+                steps, first_unsafe, seconds, dyn_steps, widths, boxes_bounded=n_bounded
+            )
     if out_dir is not None:
         info = {
             "task": task.name,

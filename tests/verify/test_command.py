@@ -74,6 +74,8 @@ def test_state_splitting_reaches_reach_and_the_summary(carla_reference_dir, tmp_
     assert "- state splitting: pieces at most (-, 0.002) wide, <= 8 per box and step" in text
     # the anchor's heading boxes blow up within a few steps: cutting them verifies more steps
     assert split["anchor"].verified_steps.sum() > plain["anchor"].verified_steps.sum()
+    assert split["anchor"].boxes_bounded > plain["anchor"].boxes_bounded > 0
+    assert f"boxes bounded by the reach: {split['anchor'].boxes_bounded}" in text
     with pytest.raises(ValueError, match="one entry per state variable"):
         run(_cfg(carla_reference_dir, *common, "verify.split_widths=[0.002]"), tmp_path / "bad")
 

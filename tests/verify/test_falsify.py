@@ -89,7 +89,7 @@ def test_run_spv_fails_loudly_when_verification_claims_a_falsified_state(
     K = 10
 
     def overclaiming(gen, ctrl, task, states, K, method, **_):
-        return np.full(states.shape[0], K), np.full(states.shape[0], np.nan)
+        return np.full(states.shape[0], K), np.full(states.shape[0], np.nan), 0
 
     monkeypatch.setattr(spv, "reach_counts", overclaiming)
     with pytest.raises(SoundnessError, match="SOUNDNESS BUG"):

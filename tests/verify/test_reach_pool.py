@@ -40,20 +40,28 @@ def test_two_reach_processes_give_the_counts_of_one_process(tmp_path):
         progress=False, falsification=None,
     )  # fmt: skip
     np.testing.assert_array_equal(pooled["c"].verified_steps, alone)
-    assert "reach processes: 2" in (tmp_path / "summary.md").read_text()
-    # the step-0 widths and the falsifier's witnesses do not depend on the process either
-    _, widths = reach_counts(gen, ctrl, task, states, 12, "crown", chunk_size=5, progress=False)
+    summary = (tmp_path / "summary.md").read_text()
+    assert "reach processes: 2" in summary
+    # the step-0 widths, the boxes bounded and the falsifier's witnesses do not depend on the
+    # process either
+    _, widths, bounded = reach_counts(
+        gen, ctrl, task, states, 12, "crown", chunk_size=5, progress=False
+    )
     search = FalsifySettings(chunk_size=5)
     witnesses = falsify_controller(gen, ctrl, task, states, 40, search, progress=False)
     assert (witnesses >= 0).any()  # random networks leave the lane within 40 steps
     with reach_pool(2) as pool:
-        _, pooled_widths = reach_counts(
+        _, pooled_widths, pooled_bounded = reach_counts(
             gen, ctrl, task, states, 12, "crown", chunk_size=5, progress=False, pool=pool
         )
         pooled_witnesses = falsify_controller(
             gen, ctrl, task, states, 40, search, progress=False, pool=pool
         )
     np.testing.assert_array_equal(pooled_widths, widths)
+    assert pooled_bounded == bounded > 0
+    # run_spv's reach stops early where the dynamics decide: fewer boxes, counted as well
+    assert 0 < pooled["c"].boxes_bounded < bounded
+    assert f"boxes bounded by the reach: {pooled['c'].boxes_bounded}" in summary
     np.testing.assert_array_equal(pooled_witnesses, witnesses)
 
 

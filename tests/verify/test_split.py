@@ -163,6 +163,21 @@ def test_split_boxes_are_tighter_than_one_pass(task):
     assert split.verified_steps.sum() >= whole.verified_steps.sum()
 
 
+def test_boxes_bounded_counts_what_each_bound_pass_bounded(task):
+    gen, ctrl = corrective_models()
+    lo, hi = _initial_boxes(task, 24, seed=23, radius=[0.05, 0.02])
+    K = 6
+    whole = reach(gen, ctrl, task, lo, hi, K, "crown")
+    split = reach(gen, ctrl, task, lo, hi, K, "crown", split_widths=[0.01, 0.004], max_pieces=32)
+    # one box per sample still bounded at step k (those whose step k + 1 was computed)
+    assert torch.equal(whole.boxes_bounded, whole.propagated[1:].sum(1))
+    # with splitting each of them is cut into 1 to max_pieces pieces, step 0 as split_boxes
+    live = split.propagated[1:].sum(1)
+    assert (split.boxes_bounded >= live).all() and (split.boxes_bounded <= 32 * live).all()
+    assert split.boxes_bounded[0] == split.pieces[0][2].numel() > live[0]
+    assert split.boxes_bounded.sum() > whole.boxes_bounded.sum()
+
+
 def test_union_of_pieces_is_tighter_than_their_hull(task):
     """Carrying the pieces keeps how d and psi move together: after some steps the cover of
     their union is smaller than their hull (containment of both is tested above)."""

@@ -118,7 +118,7 @@ def test_the_reach_step0_widths_are_the_standalone_bound(toy_task, toy_models):
     states[0, 0] = 10.0  # far off the lane: unsafe at the start, no step-0 box
     alone = action_widths(gen, ctrl, toy_task, states, "crown").crown
     for coupled in (True, False):
-        steps, first = reach_counts(
+        steps, first, _ = reach_counts(
             gen, ctrl, toy_task, states, 6, "crown", chunk_size=10, progress=False,
             coupled=coupled,
         )  # fmt: skip
