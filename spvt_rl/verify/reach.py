@@ -85,7 +85,8 @@ class ReachResult:
     #: whose union holds the reachable set (the boxes above are their hulls); None otherwise
     pieces: list[tuple[Tensor, Tensor, Tensor]] | None = None
     #: [K] long: the boxes (with splitting, the pieces) that a bound pass bounded at each
-    #: step: the reach's cost in a unit that does not depend on the machine or its load
+    #: step: a count of the reach's work that does not depend on the machine or its load
+    #: (each box's cost still grows with its width: wider boxes leave more neurons unstable)
     boxes_bounded: Tensor | None = None
 
     @property

@@ -58,8 +58,8 @@ class ControllerSPV:
     seconds: dict[str, float] = field(default_factory=dict)
     dynamics_only_steps: np.ndarray | None = None  # None: not computed
     widths: ActionWidths | None = None
-    #: boxes (or pieces) the reach's bound passes bounded: its cost, whatever the machine's
-    #: load (None: not counted)
+    #: boxes (or pieces) the reach's bound passes bounded: a count of its work, whatever the
+    #: machine's load (None: not counted)
     boxes_bounded: int | None = None
 
     def curve(self, k_max: int, delta: float) -> dict[str, np.ndarray]:

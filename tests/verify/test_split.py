@@ -148,13 +148,19 @@ def _assert_inside_pieces(res, states, tol=1e-12, every_step=True):
         assert computed.numel() <= batch
 
 
-def test_split_boxes_are_tighter_than_one_pass(task):
-    # the heading box is where the controller acts (d' = d + v dt sin psi has no action)
+def _whole_and_split(task, K: int):
+    """The corrective models' reach from wide boxes, one pass per step and split."""
     gen, ctrl = corrective_models()
     lo, hi = _initial_boxes(task, 24, seed=23, radius=[0.05, 0.02])
-    K = 6
     whole = reach(gen, ctrl, task, lo, hi, K, "crown")
     split = reach(gen, ctrl, task, lo, hi, K, "crown", split_widths=[0.01, 0.004], max_pieces=32)
+    return whole, split
+
+
+def test_split_boxes_are_tighter_than_one_pass(task):
+    # the heading box is where the controller acts (d' = d + v dt sin psi has no action)
+    K = 6
+    whole, split = _whole_and_split(task, K)
     both = whole.propagated[K] & split.propagated[K]
     assert both.any()
     w_whole = (whole.upper[K] - whole.lower[K])[both, 1].sum()
@@ -164,11 +170,7 @@ def test_split_boxes_are_tighter_than_one_pass(task):
 
 
 def test_boxes_bounded_counts_what_each_bound_pass_bounded(task):
-    gen, ctrl = corrective_models()
-    lo, hi = _initial_boxes(task, 24, seed=23, radius=[0.05, 0.02])
-    K = 6
-    whole = reach(gen, ctrl, task, lo, hi, K, "crown")
-    split = reach(gen, ctrl, task, lo, hi, K, "crown", split_widths=[0.01, 0.004], max_pieces=32)
+    whole, split = _whole_and_split(task, 6)
     # one box per sample still bounded at step k (those whose step k + 1 was computed)
     assert torch.equal(whole.boxes_bounded, whole.propagated[1:].sum(1))
     # with splitting each of them is cut into 1 to max_pieces pieces, step 0 as split_boxes
