@@ -20,13 +20,17 @@ Cases:
          `spvt_rl.verify.fusion.bound_composition`: its IBP precondition check included).
 
 `--vs-auto-lirpa` measures what users run instead, against auto_LiRPA in the same process: the
-authors' CARLA generator + anchor on `--lirpa-batch` (500) of the released states, in
-`--lirpa-dtype` (float64, verify's default: our float32 bounds carry a rounding budget), on point
-boxes and on reach-sized boxes (the state boxes of our coupled CROWN reach of the anchor at
-steps 5 and 10), z in the latent box. It times our CROWN with the API's defaults and with
-`intersect_intermediate=True`, auto_LiRPA's CROWN and its IBP (a user intersects the two), and
-reports ms per box, the ratio and the share of outputs where ours is looser or tighter than
-auto_LiRPA CROWN intersected with IBP. auto_LiRPA is never a dependency: put a checkout on
+authors' CARLA generator with their anchor (or `--lirpa-controller`, e.g. the README's
+results/carla_ref/spvt.pt, whose split verification is the costly one) on `--lirpa-batch` (500)
+of the released states, in `--lirpa-dtype` (float64, verify's default: our float32 bounds carry
+a rounding budget), on point boxes, on reach-sized boxes (the state boxes of our coupled CROWN
+reach at steps 5 and 10) and on the pieces that the split verification bounds (the split reach,
+`SPLIT`, at the same steps), z in the latent box. It times our CROWN with the API's defaults
+(float64 rows, `intersect_intermediate=True`) and with verify's `row_precision="float32"`
+(float32 products for the intermediate rows, each bound lowered by its float32 rounding
+budget), auto_LiRPA's CROWN and its IBP (a user intersects the two), and reports ms per box,
+the ratio and the share of outputs where ours is looser or tighter than auto_LiRPA CROWN
+intersected with IBP. auto_LiRPA is never a dependency: put a checkout on
 PYTHONPATH (the run prints a clear line and stops where it is not importable):
 
     PYTHONPATH=/path/to/auto_LiRPA python tools/bench_bounds.py --vs-auto-lirpa --threads 2
@@ -44,6 +48,7 @@ above the process's baseline after loading the models. Usage (from the repositor
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import resource
@@ -211,25 +216,53 @@ def worker(args: argparse.Namespace) -> None:
     )
 
 
-def _reach_boxes(reference_dir: Path, batch: int, steps=(0, 5, 10)):
-    """{step: (lo, hi)}: the authors' anchor's coupled CROWN reach boxes (float64, SI) from
-    `batch` released point states, at the given steps (step 0: the points), of the states that
-    verify bounds there (still safe)."""
+#: the state splitting of the README's split verification (`verify.split_widths`,
+#: `verify.max_pieces`): its pieces are the boxes that run bounds
+SPLIT = {"split_widths": [None, 0.003], "max_pieces": 16}
+
+
+def _carla_pair(reference_dir: Path, controller: str):
+    """The carla_ref task, the authors' generator and the controller to compare with: the
+    released anchor, or the checkpoint at `controller` (e.g. results/carla_ref/spvt.pt)."""
+    from spvt_rl.models.checkpoint import load_module
     from spvt_rl.tasks import make_task
-    from spvt_rl.verify.reach import reach
 
     task = make_task({"name": "carla_ref", "params": {"reference_dir": str(reference_dir)}})
-    g, c = task.pretrained_generator().double().eval(), task.pretrained_anchor().double().eval()
+    c = load_module(controller, what="controller") if controller else task.pretrained_anchor()
+    return task, task.pretrained_generator().eval(), c.eval()
+
+
+def _reach_boxes(task, g, c, batch: int, steps=(0, 5, 10)):
+    """{label: (lo, hi)}: the coupled CROWN reach boxes of generator g and controller c
+    (float64, SI) from `batch` released point states, at the given steps (step 0: the points),
+    of the states that verify bounds there (still safe); and the pieces their split reach
+    (`SPLIT`) bounds at the same steps after 0. Each set is cycled to `batch` boxes."""
+    from spvt_rl.verify.reach import reach
+
+    g, c = copy.deepcopy(g).double(), copy.deepcopy(c).double()
     s0 = task.reference_states[:batch].double()
     res = reach(g, c, task, s0, s0, max(steps), "crown")
     boxes = {}
-    for k in steps:  # the boxes verify bounds at step k: rows still safe, cycled to `batch`
+    for k in steps:  # the boxes verify bounds at step k: rows still safe
         rows = res.propagated[k].nonzero(as_tuple=True)[0]
         if rows.numel() == 0:
             raise RuntimeError(f"no state of the sample is still safe at reach step {k}")
-        rows = rows.repeat((batch + rows.numel() - 1) // rows.numel())[:batch]
-        boxes[k] = (res.lower[k][rows], res.upper[k][rows])
-    return task, boxes
+        label = "points" if k == 0 else f"reach step {k}"
+        boxes[label] = (_cycle(res.lower[k][rows], batch), _cycle(res.upper[k][rows], batch))
+    few = s0[: max(1, batch // 5)]  # the pieces of a fifth of the states fill the batch
+    split = reach(g, c, task, few, few, max(steps), "crown", **SPLIT)
+    for k in steps[1:]:
+        lo, hi, _ = split.pieces[k]
+        if lo.shape[0] == 0:
+            raise RuntimeError(f"no piece of the split reach is left at step {k}")
+        boxes[f"pieces step {k}"] = (_cycle(lo, batch), _cycle(hi, batch))
+    return boxes
+
+
+def _cycle(t, batch: int):
+    """The rows of t repeated (in order) to exactly `batch` rows."""
+    reps = (batch + t.shape[0] - 1) // t.shape[0]
+    return t.repeat(reps, *([1] * (t.dim() - 1)))[:batch]
 
 
 def _joint_input(module, latent_dim: int, input_dim: int, dtype):
@@ -274,10 +307,10 @@ def _lirpa_compare(args: argparse.Namespace) -> None:
     if not (reference_dir / "mlp_generator.pth").is_file():
         print(f"skipping: the authors' CARLA models are not in {reference_dir}")
         return
-    task, boxes = _reach_boxes(reference_dir, args.lirpa_batch)
+    task, g, c = _carla_pair(reference_dir, args.lirpa_controller)
+    boxes = _reach_boxes(task, g, c, args.lirpa_batch)
     dtype = getattr(torch, args.lirpa_dtype)
     torch.set_default_dtype(dtype)  # auto_LiRPA builds some internal tensors in the default dtype
-    g, c = task.pretrained_generator().eval(), task.pretrained_anchor().eval()
     module = PerceptionController(g, c).to(device=device, dtype=dtype).eval()
     n = args.lirpa_batch
     zb = float(task.latent_bound)
@@ -300,7 +333,7 @@ def _lirpa_compare(args: argparse.Namespace) -> None:
           f"z in [-{zb}, {zb}]^"
           f"{task.latent_dim}")  # fmt: skip
     rows = []
-    for step, (lo, hi) in boxes.items():
+    for name, (lo, hi) in boxes.items():
         c_lo, c_hi = task.condition_bounds(lo.to(device, dtype), hi.to(device, dtype))
         x_lo, x_hi = torch.cat([z_lo, c_lo], 1), torch.cat([z_hi, c_hi], 1)
         joint = _joint_input(module, task.latent_dim, x_lo.shape[1], dtype).to(device)
@@ -310,8 +343,11 @@ def _lirpa_compare(args: argparse.Namespace) -> None:
             (l_crown, u_crown), t_lirpa = best(bounded.compute_bounds, x=x, method="CROWN")
             (l_ibp, u_ibp), t_ibp = best(bounded.compute_bounds, x=x, method="IBP")
             ref_lo, ref_hi = torch.maximum(l_crown, l_ibp), torch.minimum(u_crown, u_ibp)
-            for label, opts in (("default", {}), ("intersect_intermediate", {
-                    "intersect_intermediate": True})):  # fmt: skip
+            # the API's default (float64 rows), verify's (bounds.row_precision=float32) and
+            # the tanh relaxation of auto_LiRPA's newest release (smooth_s_shaped)
+            for label, opts in (("default", {}), ("float32 rows", {
+                    "row_precision": "float32"}), ("smooth tanh", {"smooth_s_shaped": True}),
+                    ):  # fmt: skip
                 (ours_lo, ours_hi), t_ours = best(
                     compute_bounds, module, (z_lo, c_lo), (z_hi, c_hi), "crown", **opts
                 )
@@ -322,17 +358,18 @@ def _lirpa_compare(args: argparse.Namespace) -> None:
                 looser = ((ours_lo < ref_lo - tol) | (ours_hi > ref_hi + tol)).float().mean()
                 tighter = ((ours_lo > ref_lo + tol) | (ours_hi < ref_hi - tol)).float().mean()
                 excess = float(torch.maximum(ref_lo - ours_lo, ours_hi - ref_hi).max())
-                rows.append((step, float((hi - lo)[:, 0].median()), label, t_ours, t_lirpa,
+                width = (hi - lo).median(dim=0).values
+                width = f"{100 * float(width[0]):.2f} / {1e3 * float(width[1]):.2f}"
+                rows.append((name, width, label, t_ours, t_lirpa,
                              t_ibp, float(looser), float(tighter), excess))  # fmt: skip
     print(f"load average {os.getloadavg()[0]:.2f} at end\n")
     print(
-        "| boxes | median d width [m] | ours | ours ms/box | auto_LiRPA CROWN ms/box | "
+        "| boxes | median width d [cm] / psi [mrad] | ours | ours ms/box | auto_LiRPA CROWN ms/box | "
         "+ IBP ms/box | speed-up (vs CROWN + IBP) | ours looser | ours tighter | max excess |"
     )
     print("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
-    for step, width, label, t_ours, t_lirpa, t_ibp, looser, tighter, excess in rows:
-        name = "points" if step == 0 else f"reach step {step}"
-        print(f"| {name} | {width:.4f} | {label} | {t_ours:.2f} | {t_lirpa:.2f} | {t_ibp:.2f} "
+    for name, width, label, t_ours, t_lirpa, t_ibp, looser, tighter, excess in rows:
+        print(f"| {name} | {width} | {label} | {t_ours:.2f} | {t_lirpa:.2f} | {t_ibp:.2f} "
               f"| {t_lirpa / t_ours:.1f}x ({(t_lirpa + t_ibp) / t_ours:.1f}x) | {looser:.1%} "
               f"| {tighter:.1%} | {excess:.2e} |")  # fmt: skip
 
@@ -367,6 +404,9 @@ def main() -> None:
                         help="compare with auto_LiRPA on point and reach-sized CARLA boxes")  # fmt: skip
     parser.add_argument("--lirpa-batch", type=int, default=500)
     parser.add_argument("--lirpa-dtype", default="float64", choices=["float32", "float64"])
+    parser.add_argument("--lirpa-controller", default="",
+                        help="--vs-auto-lirpa: a carla_ref controller checkpoint (default: the "
+                             "released anchor), e.g. results/carla_ref/spvt.pt")  # fmt: skip
     parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N | auto")
     args = parser.parse_args()
     if args.vs_auto_lirpa:
