@@ -26,9 +26,10 @@ of the released states, in `--lirpa-dtype` (float64, verify's default: our float
 a rounding budget), on point boxes, on reach-sized boxes (the state boxes of our coupled CROWN
 reach at steps 5 and 10) and on the pieces that the split verification bounds (the split reach,
 `SPLIT`, at the same steps), z in the latent box. It times our CROWN with the API's defaults
-(float64 rows, `intersect_intermediate=True`) and with verify's `row_precision="float32"`
+(float64 rows, `intersect_intermediate=True`), with verify's `row_precision="float32"`
 (float32 products for the intermediate rows, each bound lowered by its float32 rounding
-budget), auto_LiRPA's CROWN and its IBP (a user intersects the two), and reports ms per box,
+budget) and with `smooth_s_shaped=True` (the tanh relaxation of auto_LiRPA's newest release),
+auto_LiRPA's CROWN and its IBP (a user intersects the two), and reports ms per box,
 the ratio and the share of outputs where ours is looser or tighter than auto_LiRPA CROWN
 intersected with IBP. auto_LiRPA is never a dependency: put a checkout on
 PYTHONPATH (the run prints a clear line and stops where it is not importable):
