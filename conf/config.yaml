@@ -75,6 +75,8 @@ loss:
     crown_max_neurons: ${oc.select:task.crown_max_neurons,null}   # the task's cap (drone: 16)
     intersect_intermediate: false   # the loss keeps plain CROWN intermediates: 15% cheaper with
                                     # backward on carla_ref (tools/bench_safety_loss.py)
+    smooth_s_shaped: false          # the classic tanh relaxation (the API's default is the
+                                    # smooth one): the shipped checkpoints were trained with it
   skip_saturated: true     # no more bound passes once a sample's action box is [-1, 1] (speed)
   coupled_step: true       # bicycle tasks: bound the heading update with the steering it gets
                            # (false: the action box alone, the paper's recipe); see verify

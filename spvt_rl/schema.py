@@ -64,6 +64,7 @@ class TrainSchema:
 class BoundOptionsSchema:
     crown_max_neurons: Optional[int] = MISSING
     intersect_intermediate: bool = MISSING
+    smooth_s_shaped: bool = MISSING
 
 
 @dataclass

@@ -94,7 +94,7 @@ def compute_bounds(
     alpha_iterations: int = 20,
     alpha_lr: float = 0.5,
     alpha_lr_decay: float = 0.98,
-    smooth_s_shaped: bool = False,
+    smooth_s_shaped: bool = True,
     fast_path: bool = True,
     chain_strategy: str = "auto",
     row_precision: str = "same",
@@ -141,8 +141,13 @@ def compute_bounds(
         intermediate: alpha-crown only: "crown" (default) or "ibp" intermediate bounds.
         alpha_iterations, alpha_lr, alpha_lr_decay: Adam steps, learning rate and its
             per-step decay for alpha-crown.
-        smooth_s_shaped: tanh/sigmoid relaxation variant of auto_LiRPA's newest release
-            (midpoint tangent when valid); default off = the classic CROWN relaxation.
+        smooth_s_shaped: the tanh/sigmoid relaxation of auto_LiRPA's newest release (the
+            midpoint tangent where it is a valid bound; it differs from the classic CROWN
+            relaxation only on intervals that straddle 0). On by default: it costs the same
+            and is tighter on balance (on the authors' CARLA generator with the README's SPVT
+            controller, tighter on 4% to 20% of the outputs by up to 0.13, looser on at most
+            1.6% by at most 5e-4; `tools/bench_bounds.py --vs-auto-lirpa`); False gives the
+            classic relaxation (the shipped configs pin it, so the shipped figures reproduce).
         fast_path: use the exact dense-chain pass for MLP-shaped graphs (same bounds up to
             rounding, much faster); False forces the generic backward pass.
         chain_strategy: how the fast path substitutes the rows of intermediate layers:

@@ -80,7 +80,8 @@ def test_smooth_networks_contain_sampled_outputs(act):
             opts = {"fast_path": fast, "alpha_iterations": 5}
             lb, ub = compute_bounds(net, lo, hi, method, smooth_s_shaped=True, **opts)
             assert bool((y >= lb).all() and (y <= ub).all()), (method, fast)
-            c_lb, c_ub = compute_bounds(net, lo, hi, method, **opts)
+            c_lb, c_ub = compute_bounds(net, lo, hi, method, smooth_s_shaped=False, **opts)
+            assert bool((y >= c_lb).all() and (y <= c_ub).all()), (method, fast, "classic")
             differs |= not (torch.equal(lb, c_lb) and torch.equal(ub, c_ub))
     assert differs, "the smooth relaxation never changed a bound on these boxes"
 
