@@ -23,12 +23,14 @@ Cases:
 authors' CARLA generator with their anchor (or `--lirpa-controller`, e.g. the README's
 results/carla_ref/spvt.pt, whose split verification is the costly one) on `--lirpa-batch` (500)
 of the released states, in `--lirpa-dtype` (float64, verify's default: our float32 bounds carry
-a rounding budget), on point boxes, on reach-sized boxes (the state boxes of our coupled CROWN
+a rounding budget), on point boxes, on boxes 2 cm x 0.5 deg wide around them (where neither
+tool gives the whole action range), on reach-sized boxes (the state boxes of our coupled CROWN
 reach at steps 5 and 10) and on the pieces that the split verification bounds (the split reach,
 `SPLIT`, at the same steps), z in the latent box. It times our CROWN with the API's defaults
-(float64 rows, `intersect_intermediate=True`), with verify's `row_precision="float32"`
-(float32 products for the intermediate rows, each bound lowered by its float32 rounding
-budget) and with `smooth_s_shaped=True` (the tanh relaxation of auto_LiRPA's newest release),
+(float64 rows, `intersect_intermediate=True`, `smooth_s_shaped=True`: the tanh relaxation of
+auto_LiRPA's newest release), with the classic tanh relaxation (`smooth_s_shaped=False`) and
+with verify's settings (`conf/bounds`: `row_precision="float32"`, float32 products for the
+intermediate rows, each bound lowered by its float32 rounding budget, and the classic tanh),
 auto_LiRPA's CROWN and its IBP (a user intersects the two), and reports ms per box,
 the ratio and the share of outputs where ours is looser or tighter than auto_LiRPA CROWN
 intersected with IBP. auto_LiRPA is never a dependency: put a checkout on
@@ -237,7 +239,10 @@ def _reach_boxes(task, g, c, batch: int, steps=(0, 5, 10)):
     """{label: (lo, hi)}: the coupled CROWN reach boxes of generator g and controller c
     (float64, SI) from `batch` released point states, at the given steps (step 0: the points),
     of the states that verify bounds there (still safe); and the pieces their split reach
-    (`SPLIT`) bounds at the same steps after 0. Each set is cycled to `batch` boxes."""
+    (`SPLIT`) bounds at the same steps after 0; and boxes 2 cm x 0.5 deg wide around the
+    points. Each set is cycled to `batch` boxes."""
+    import math
+
     from spvt_rl.verify.reach import reach
 
     g, c = copy.deepcopy(g).double(), copy.deepcopy(c).double()
@@ -250,6 +255,9 @@ def _reach_boxes(task, g, c, batch: int, steps=(0, 5, 10)):
             raise RuntimeError(f"no state of the sample is still safe at reach step {k}")
         label = "points" if k == 0 else f"reach step {k}"
         boxes[label] = (_cycle(res.lower[k][rows], batch), _cycle(res.upper[k][rows], batch))
+        if k == 0:  # the reach-sized box of the issue that asked for this comparison
+            half = s0.new_tensor([0.02, math.radians(0.5)]) / 2  # (2 cm, 0.5 deg) in SI
+            boxes["2 cm x 0.5 deg"] = (s0 - half, s0 + half)
     few = s0[: max(1, batch // 5)]  # the pieces of a fifth of the states fill the batch
     split = reach(g, c, task, few, few, max(steps), "crown", **SPLIT)
     for k in steps[1:]:
@@ -344,10 +352,11 @@ def _lirpa_compare(args: argparse.Namespace) -> None:
             (l_crown, u_crown), t_lirpa = best(bounded.compute_bounds, x=x, method="CROWN")
             (l_ibp, u_ibp), t_ibp = best(bounded.compute_bounds, x=x, method="IBP")
             ref_lo, ref_hi = torch.maximum(l_crown, l_ibp), torch.minimum(u_crown, u_ibp)
-            # the API's default (float64 rows), verify's (bounds.row_precision=float32) and
-            # the tanh relaxation of auto_LiRPA's newest release (smooth_s_shaped)
-            for label, opts in (("default", {}), ("float32 rows", {
-                    "row_precision": "float32"}), ("smooth tanh", {"smooth_s_shaped": True}),
+            # the API's default (float64 rows, the smooth tanh relaxation of auto_LiRPA's
+            # newest release), the classic tanh relaxation, and verify's settings (conf/bounds:
+            # float32 rows, classic tanh)
+            for label, opts in (("default", {}), ("classic tanh", {"smooth_s_shaped": False}),
+                    ("verify's", {"row_precision": "float32", "smooth_s_shaped": False}),
                     ):  # fmt: skip
                 (ours_lo, ours_hi), t_ours = best(
                     compute_bounds, module, (z_lo, c_lo), (z_hi, c_hi), "crown", **opts
