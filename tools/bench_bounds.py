@@ -23,8 +23,8 @@ Cases:
 authors' CARLA generator with their anchor (or `--lirpa-controller`, e.g. the README's
 results/carla_ref/spvt.pt, whose split verification is the costly one) on `--lirpa-batch` (500)
 of the released states, in `--lirpa-dtype` (float64, verify's default: our float32 bounds carry
-a rounding budget), on point boxes, on boxes 2 cm x 0.5 deg wide around them (where neither
-tool gives the whole action range), on reach-sized boxes (the state boxes of our coupled CROWN
+a rounding budget), on point boxes, on boxes 2 cm x 0.5 deg wide around them (narrower than
+the reach boxes, so the bounds are not all the whole action range), on reach-sized boxes (the state boxes of our coupled CROWN
 reach at steps 5 and 10) and on the pieces that the split verification bounds (the split reach,
 `SPLIT`, at the same steps), z in the latent box. It times our CROWN with the API's defaults
 (float64 rows, `intersect_intermediate=True`, `smooth_s_shaped=True`: the tanh relaxation of
@@ -53,6 +53,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import math
 import os
 import resource
 import subprocess
@@ -88,9 +89,11 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def _carla_case(reference_dir: Path, batch: int):
-    import math
+#: the reach-sized CARLA state box (d, psi) in SI: 2 cm x 0.5 deg, centred on a released state
+REACH_BOX_WIDTH = (0.02, math.radians(0.5))
 
+
+def _carla_case(reference_dir: Path, batch: int):
     import torch
 
     from spvt_rl.models.closed_loop import PerceptionController
@@ -104,7 +107,7 @@ def _carla_case(reference_dir: Path, batch: int):
         load_reference_generator(reference_dir), load_reference_controller(reference_dir)
     ).eval()
     states = load_reference_states(reference_dir)[:batch]
-    half = torch.tensor([0.02, math.radians(0.5)]) / 2  # width (2 cm, 0.5 deg) in SI
+    half = torch.tensor(REACH_BOX_WIDTH) / 2
     z_lo, z_hi = torch.full((batch, 10), -0.8), torch.full((batch, 10), 0.8)
     return module, (z_lo, states - half), (z_hi, states + half)
 
@@ -240,9 +243,7 @@ def _reach_boxes(task, g, c, batch: int, steps=(0, 5, 10)):
     (float64, SI) from `batch` released point states, at the given steps (step 0: the points),
     of the states that verify bounds there (still safe); and the pieces their split reach
     (`SPLIT`) bounds at the same steps after 0; and boxes 2 cm x 0.5 deg wide around the
-    points. Each set is cycled to `batch` boxes."""
-    import math
-
+    points (`REACH_BOX_WIDTH`). Each set is cycled to `batch` boxes."""
     from spvt_rl.verify.reach import reach
 
     g, c = copy.deepcopy(g).double(), copy.deepcopy(c).double()
@@ -256,7 +257,7 @@ def _reach_boxes(task, g, c, batch: int, steps=(0, 5, 10)):
         label = "points" if k == 0 else f"reach step {k}"
         boxes[label] = (_cycle(res.lower[k][rows], batch), _cycle(res.upper[k][rows], batch))
         if k == 0:  # the reach-sized box of the issue that asked for this comparison
-            half = s0.new_tensor([0.02, math.radians(0.5)]) / 2  # (2 cm, 0.5 deg) in SI
+            half = s0.new_tensor(REACH_BOX_WIDTH) / 2
             boxes["2 cm x 0.5 deg"] = (s0 - half, s0 + half)
     few = s0[: max(1, batch // 5)]  # the pieces of a fifth of the states fill the batch
     split = reach(g, c, task, few, few, max(steps), "crown", **SPLIT)

@@ -145,8 +145,8 @@ def compute_bounds(
             midpoint tangent where it is a valid bound; it differs from the classic CROWN
             relaxation only on intervals that straddle 0). On by default: it costs the same
             and is tighter on balance (on the authors' CARLA generator with the README's SPVT
-            controller, tighter on 4% to 20% of the outputs by up to 0.13, looser on at most
-            1.6% by at most 5e-4; `tools/bench_bounds.py --vs-auto-lirpa`); False gives the
+            controller, tighter on 3.6% to 19.8% of the outputs by up to 0.13, looser on at most
+            1.6% by at most 5.4e-4; `tools/bench_bounds.py --vs-auto-lirpa`); False gives the
             classic relaxation (the shipped configs pin it, so the shipped figures reproduce).
         fast_path: use the exact dense-chain pass for MLP-shaped graphs (same bounds up to
             rounding, much faster); False forces the generic backward pass.
