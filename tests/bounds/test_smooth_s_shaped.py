@@ -48,6 +48,22 @@ def test_smooth_lines_enclose_the_function(name):
     assert bool((upper >= y).all()), float((y - upper).max())
 
 
+@pytest.mark.parametrize("smooth", [True, False])
+@pytest.mark.parametrize("name", ["tanh", "sigmoid"])
+def test_lines_enclose_the_function_beyond_the_tangent_table(name, smooth):
+    """Straddling intervals with an end beyond the tangent-point table (|bound| > 500), where the
+    table's last point is no valid tangent: the midpoint tangent must not be taken there (the
+    soundness fuzzer found tanh on [-4101, 4093] with a lower line above the function)."""
+    gen = torch.Generator().manual_seed(5)
+    lo = -torch.rand(2000, 1, generator=gen, dtype=D) * 8000
+    hi = torch.rand(2000, 1, generator=gen, dtype=D) * 8000
+    rel = _op(name, smooth).relax(lo, hi)
+    x = lo + (hi - lo) * torch.linspace(0, 1, 4001, dtype=D)[None, :]
+    y = FUNCTIONS[name](x)
+    assert bool((rel.lw * x + rel.lb <= y).all()), float((rel.lw * x + rel.lb - y).max())
+    assert bool((rel.uw * x + rel.ub >= y).all()), float((y - rel.uw * x - rel.ub).max())
+
+
 @pytest.mark.parametrize("name", ["tanh", "sigmoid"])
 def test_smooth_relaxation_differs_from_the_classic_one_where_it_applies(name):
     """The option does something: on straddling intervals some lines are the midpoint tangent

@@ -269,8 +269,10 @@ class SShapedOp(ActivationOp):
             mid_l = neg.clone()
             mid_u = pos.clone()
             if self.smooth:
-                mid_l |= both & (d_l >= mid)
-                mid_u |= both & (d_u < mid)
+                # only where the table holds the tangent point: beyond it, d_l / d_u are the
+                # last table entry, which is no valid bound for the midpoint test
+                mid_l |= both & ok_l & (d_l >= mid)
+                mid_u |= both & ok_u & (d_u < mid)
                 chord_l &= ~mid_l
                 chord_u &= ~mid_u
             # Beyond the table (|bound| > 500) use the constant bounds f(l) <= y <= f(u).
